@@ -1,0 +1,1 @@
+"""Numerical baselines for the distributed LQR experiment (paper ``subsec:lqr_results``)."""

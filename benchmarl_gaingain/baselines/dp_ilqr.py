@@ -1,0 +1,488 @@
+"""Centralized and distributed potential iLQR for the multi-robot navigation game.
+
+Reference: Williams, Chen, Mehr (2023), "Distributed potential iLQR: scalable
+game-theoretic trajectory planning for multi-agent interactions".
+
+Each robot is a unicycle with state [p_x, p_y, v, theta] and control
+[a, omega].  Robot i minimises
+
+    J_i = sum_{k<K} |x_i(k) - g_i|_M^2 + |u_i(k)|_R^2 + |x_i(K) - g_i|_{M_K}^2
+          + sum_{k<=K} sum_{j != i} C(d_ij(k)),
+    C(d) = beta * (d - d_prox)^2 if d < d_prox else 0.
+
+The proximity term is applied at every state, the terminal one included, so a
+plan cannot end inside another robot's disc.  Because C(d_ij) appears
+identically in J_i and J_j, the game is a potential game with potential
+
+    Phi = sum_i (goal and control terms of J_i) + sum_{i<j} sum_k C(d_ij(k)),
+
+and a minimiser of Phi is a Nash equilibrium.  Centralized potential iLQR
+minimises Phi over all robots jointly; the distributed variant minimises it
+over each robot's interaction neighbourhood and keeps the robot's own share.
+
+Everything is float64 torch on the CPU.  Derivatives are analytic (the tests
+check them against finite differences and autograd) because autograd through
+a 100-step horizon costs more than the whole backward pass.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple, Sequence
+
+import numpy as np
+import torch
+
+DTYPE = torch.float64
+STATE_DIM = 4
+CONTROL_DIM = 2
+
+# Goals fix position and speed (the robot should stop there) but not heading:
+# any final orientation is acceptable, so theta carries no weight.
+_GOAL_STATE_WEIGHTS = (1.0, 1.0, 1.0, 0.0)
+
+
+def _goal_weight(scale: float) -> torch.Tensor:
+    return scale * torch.diag(torch.tensor(_GOAL_STATE_WEIGHTS, dtype=DTYPE))
+
+
+def unicycle_step(x: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
+    """Explicit Euler step of unicycles, x [..., 4], u [..., 2] -> [..., 4]."""
+    v, theta = x[..., 2], x[..., 3]
+    rates = torch.stack((v * torch.cos(theta), v * torch.sin(theta), u[..., 0], u[..., 1]), dim=-1)
+    return x + dt * rates
+
+
+@dataclass(frozen=True)
+class NavigationProblem:
+    """One instance of the navigation game.
+
+    x0, goals: [N, 4] start and goal states.  M, R, M_terminal are per-robot
+    weights shared by all robots.  beta = 1000 keeps the equilibrium
+    penetration of a pair below a centimetre in the instances we tried:
+    the pair gradient 2 * beta * (d_prox - d) must balance goal gradients of
+    order |p - g| <= a few metres, so smaller values (100) leave visible
+    violations while much larger ones slow iLQR down through stiffness.
+    """
+
+    x0: torch.Tensor
+    goals: torch.Tensor
+    dt: float = 0.05
+    horizon: int = 100
+    M: torch.Tensor = field(default_factory=lambda: _goal_weight(1.0))
+    R: torch.Tensor = field(default_factory=lambda: torch.eye(CONTROL_DIM, dtype=DTYPE))
+    M_terminal: torch.Tensor = field(default_factory=lambda: _goal_weight(100.0))
+    beta: float = 1000.0
+    d_prox: float = 0.5
+
+    @property
+    def n_agents(self) -> int:
+        return self.x0.shape[0]
+
+    def subproblem(self, agents: Sequence[int]) -> NavigationProblem:
+        """The game restricted to `agents`; pair costs with outsiders vanish."""
+        index = torch.as_tensor(list(agents), dtype=torch.long)
+        return replace(self, x0=self.x0[index], goals=self.goals[index])
+
+    def rollout(self, us: torch.Tensor) -> torch.Tensor:
+        """us [..., K, N, 2] -> xs [..., K+1, N, 4] from x0."""
+        x = self.x0.expand(*us.shape[:-3], *self.x0.shape)
+        xs = [x]
+        for k in range(us.shape[-3]):
+            x = unicycle_step(x, us[..., k, :, :], self.dt)
+            xs.append(x)
+        return torch.stack(xs, dim=-3)
+
+    def pair_distances(self, xs: torch.Tensor) -> torch.Tensor:
+        """Position distances [..., T, N, N] between all robots at each state."""
+        positions = xs[..., :2]
+        return torch.linalg.vector_norm(positions.unsqueeze(-2) - positions.unsqueeze(-3), dim=-1)
+
+    def _pair_cost_matrix(self, xs: torch.Tensor) -> torch.Tensor:
+        """C(d_ij) summed over time, [..., N, N], zero on the diagonal."""
+        penetration = torch.clamp(self.d_prox - self.pair_distances(xs), min=0.0)
+        off_diagonal = ~torch.eye(self.n_agents, dtype=torch.bool)
+        return (self.beta * penetration.square() * off_diagonal).sum(dim=-3)
+
+    def _goal_costs(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
+        """Goal and control terms of each robot's cost, [..., N]."""
+        errors = xs - self.goals
+        running = torch.einsum("...kni,ij,...knj->...n", errors[..., :-1, :, :], self.M, errors[..., :-1, :, :])
+        terminal = torch.einsum("...ni,ij,...nj->...n", errors[..., -1, :, :], self.M_terminal, errors[..., -1, :, :])
+        effort = torch.einsum("...kni,ij,...knj->...n", us, self.R, us)
+        return running + terminal + effort
+
+    def agent_costs(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
+        """Individual costs J_i, [..., N]; each pair cost is charged to both robots."""
+        return self._goal_costs(xs, us) + self._pair_cost_matrix(xs).sum(dim=-1)
+
+    def potential(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
+        """Game potential, [...]; each pair cost is counted once."""
+        pair_total = 0.5 * self._pair_cost_matrix(xs).sum(dim=(-2, -1))
+        return self._goal_costs(xs, us).sum(dim=-1) + pair_total
+
+    def linearize(self, xs: torch.Tensor, us: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint Jacobians of the step at every time, A [K, 4N, 4N], B [K, 4N, 2N].
+
+        The joint state stacks the robots' states, robot-major.
+        """
+        steps, n = us.shape[0], self.n_agents
+        v, theta = xs[:-1, :, 2], xs[:-1, :, 3]
+        local_a = torch.eye(STATE_DIM, dtype=DTYPE).repeat(steps, n, 1, 1)
+        local_a[..., 0, 2] = self.dt * torch.cos(theta)
+        local_a[..., 0, 3] = -self.dt * v * torch.sin(theta)
+        local_a[..., 1, 2] = self.dt * torch.sin(theta)
+        local_a[..., 1, 3] = self.dt * v * torch.cos(theta)
+        local_b = torch.zeros(STATE_DIM, CONTROL_DIM, dtype=DTYPE)
+        local_b[2, 0] = local_b[3, 1] = self.dt
+        A = _block_diagonal(local_a)
+        B = _block_diagonal(local_b.expand(steps, n, STATE_DIM, CONTROL_DIM))
+        return A, B
+
+    def quadratize(
+        self, xs: torch.Tensor, us: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Exact gradient and Hessian of the potential per time step.
+
+        Returns l_x [K+1, 4N], l_u [K, 2N], l_xx [K+1, 4N, 4N], l_uu [2N, 2N]
+        (time-invariant).  The control and state terms never mix, so l_ux = 0.
+        The pair Hessian is indefinite inside the disc; the Levenberg-Marquardt
+        term on Q_uu absorbs that.
+        """
+        n = self.n_agents
+        weights = torch.cat((self.M.expand(xs.shape[0] - 1, 4, 4), self.M_terminal.unsqueeze(0)))
+        weights_sym = weights + weights.transpose(-1, -2)
+        errors = xs - self.goals
+        goal_grad = torch.einsum("kij,knj->kni", weights_sym, errors)
+        goal_hess = _block_diagonal(weights_sym.unsqueeze(1).expand(-1, n, 4, 4))
+
+        positions = xs[..., :2]
+        offsets = positions.unsqueeze(-2) - positions.unsqueeze(-3)
+        distances = torch.linalg.vector_norm(offsets, dim=-1)
+        off_diagonal = ~torch.eye(n, dtype=torch.bool)
+        active = (distances < self.d_prox) & off_diagonal
+        safe_distances = torch.where(active, distances.clamp(min=1e-9), torch.ones_like(distances))
+        # d/dp_i of beta (d - d_prox)^2 is 2 beta (d - d_prox) e_ij with unit e_ij.
+        slack_ratio = torch.where(active, (distances - self.d_prox) / safe_distances, torch.zeros_like(distances))
+        pair_grad = 2.0 * self.beta * (slack_ratio.unsqueeze(-1) * offsets).sum(dim=-2)
+        units = offsets / safe_distances.unsqueeze(-1)
+        outer = units.unsqueeze(-1) * units.unsqueeze(-2)
+        eye2 = torch.eye(2, dtype=DTYPE)
+        pair_block = 2.0 * self.beta * active[..., None, None] * outer
+        # Robot i's block gathers all its pairs; the (i, j) block is the negated pair block.
+        own_blocks = torch.eye(n, dtype=DTYPE)[None, :, None, :, None] * pair_block.sum(dim=2).unsqueeze(-2)
+        position_hess = own_blocks - pair_block.permute(0, 1, 3, 2, 4)
+
+        l_x = goal_grad.clone()
+        l_x[..., :2] += pair_grad
+        l_xx = goal_hess.view(-1, n, STATE_DIM, n, STATE_DIM).clone()
+        l_xx[:, :, :2, :, :2] += position_hess
+        l_u = 2.0 * (us @ self.R.T).reshape(us.shape[0], -1)
+        l_uu = _block_diagonal((self.R + self.R.T).expand(n, CONTROL_DIM, CONTROL_DIM))
+        return l_x.reshape(xs.shape[0], -1), l_u, l_xx.reshape(xs.shape[0], n * STATE_DIM, n * STATE_DIM), l_uu
+
+
+def _block_diagonal(blocks: torch.Tensor) -> torch.Tensor:
+    """[..., N, r, c] per-robot blocks -> [..., N r, N c] block-diagonal matrix."""
+    *batch, n, rows, cols = blocks.shape
+    eye = torch.eye(n, dtype=blocks.dtype)
+    full = blocks.unsqueeze(-3) * eye[:, :, None, None]
+    return full.transpose(-3, -2).reshape(*batch, n * rows, n * cols)
+
+
+def random_instance(
+    n_agents: int, seed: int, cell_size: float = 1.0, **problem_options
+) -> tuple[NavigationProblem, float]:
+    """Random starts and goals in a square arena; returns (problem, arena side).
+
+    The arena is a grid of m x m cells, m = ceil(sqrt(N)), so its side is
+    cell_size * ceil(sqrt(N)) and the density of robots stays roughly
+    constant as N grows.  Starts occupy N distinct random cells, goals another
+    independent draw of N distinct cells; each point is jittered around its
+    cell centre by at most (cell_size - d_prox) / 2 per axis, which guarantees
+    that no two starts (or two goals) are closer than d_prox.  Robots start at
+    rest facing their goal.  The paper normalises costs by the arena side,
+    hence it is returned.
+    """
+    d_prox = problem_options.get("d_prox", NavigationProblem.d_prox)
+    if cell_size <= d_prox:
+        raise ValueError(f"cell_size {cell_size} must exceed d_prox {d_prox} to keep robots apart")
+    cells_per_side = math.ceil(math.sqrt(n_agents))
+    side = cell_size * cells_per_side
+    jitter = 0.5 * (cell_size - d_prox)
+    rng = np.random.default_rng(seed)
+
+    def sample_points() -> np.ndarray:
+        cells = rng.choice(cells_per_side**2, size=n_agents, replace=False)
+        centres = cell_size * (np.stack(np.divmod(cells, cells_per_side), axis=1) + 0.5)
+        return centres + rng.uniform(-jitter, jitter, size=(n_agents, 2)) - 0.5 * side
+
+    starts, goal_positions = sample_points(), sample_points()
+    headings = np.arctan2(*(goal_positions - starts)[:, ::-1].T)
+    zeros = np.zeros(n_agents)
+    x0 = np.column_stack((starts, zeros, headings))
+    goals = np.column_stack((goal_positions, zeros, headings))
+    problem = NavigationProblem(
+        x0=torch.as_tensor(x0, dtype=DTYPE), goals=torch.as_tensor(goals, dtype=DTYPE), **problem_options
+    )
+    return problem, side
+
+
+@dataclass(frozen=True)
+class ILQRSettings:
+    """iLQR stopping rule and Levenberg-Marquardt schedule.
+
+    All line-search step sizes are rolled out together as one batch, which
+    costs about one sequential rollout; the largest step that lowers the cost
+    is taken, exactly what backtracking would pick.
+    """
+
+    max_iterations: int = 100
+    tol: float = 1e-4
+    mu_init: float = 1e-3
+    mu_min: float = 1e-6
+    mu_max: float = 1e8
+    mu_increase: float = 10.0
+    mu_decrease: float = 0.3
+    alphas: tuple[float, ...] = tuple(0.5**i for i in range(10))
+
+
+class IterationRecord(NamedTuple):
+    iteration: int
+    cost: float
+    seconds: float  # wall time of this iteration alone
+    mu: float  # regularisation used by this iteration's backward pass
+    accepted: bool
+
+
+@dataclass
+class ILQRResult:
+    agents: tuple[int, ...]
+    xs: torch.Tensor  # [K+1, n, 4]
+    us: torch.Tensor  # [K, n, 2]
+    cost: float  # potential of the solved (sub-)game
+    converged: bool  # stopped on the tolerance rather than on a limit
+    history: list[IterationRecord]
+
+    @property
+    def seconds_per_iteration(self) -> float:
+        return sum(r.seconds for r in self.history) / max(len(self.history), 1)
+
+
+def _backward_pass(A, B, l_x, l_u, l_xx, l_uu, mu):
+    """Riccati recursion; returns (gains, feedforwards) or None if Q_uu is not PD."""
+    steps, n_u, n_x = B.shape[0], B.shape[2], B.shape[1]
+    gains = torch.empty(steps, n_u, n_x, dtype=DTYPE)
+    feedforwards = torch.empty(steps, n_u, dtype=DTYPE)
+    regularisation = mu * torch.eye(n_u, dtype=DTYPE)
+    p, P = l_x[-1], l_xx[-1]
+    for k in range(steps - 1, -1, -1):
+        A_k, B_k = A[k], B[k]
+        PA, PB = P @ A_k, P @ B_k
+        Q_x = l_x[k] + A_k.T @ p
+        Q_u = l_u[k] + B_k.T @ p
+        Q_xx = l_xx[k] + A_k.T @ PA
+        Q_ux = B_k.T @ PA
+        Q_uu = l_uu + B_k.T @ PB + regularisation
+        cholesky, info = torch.linalg.cholesky_ex(Q_uu)
+        if info.item() != 0:
+            return None
+        solution = torch.cholesky_solve(torch.cat((Q_ux, Q_u.unsqueeze(1)), dim=1), cholesky)
+        K_k, d_k = -solution[:, :n_x], -solution[:, n_x]
+        gains[k], feedforwards[k] = K_k, d_k
+        # The full (non-simplified) updates stay consistent when Q_uu carries mu.
+        Quu_K_plus_Qux = Q_uu @ K_k + Q_ux
+        p = Q_x + K_k.T @ (Q_uu @ d_k + Q_u) + Q_ux.T @ d_k
+        P = Q_xx + K_k.T @ Quu_K_plus_Qux + Q_ux.T @ K_k
+        P = 0.5 * (P + P.T)
+    return gains, feedforwards
+
+
+def _forward_pass(problem, xs, us, gains, feedforwards, alphas):
+    """Closed-loop rollouts for all step sizes at once: xs [S, K+1, n, 4], us [S, K, n, 2]."""
+    n_steps = alphas.shape[0]
+    shape = xs.shape[1:]
+    x = xs[0].reshape(1, -1).expand(n_steps, -1)
+    x_flat_nominal, u_flat_nominal = xs.reshape(xs.shape[0], -1), us.reshape(us.shape[0], -1)
+    new_xs, new_us = [x], []
+    for k in range(us.shape[0]):
+        u = u_flat_nominal[k] + (x - x_flat_nominal[k]) @ gains[k].T + alphas.unsqueeze(1) * feedforwards[k]
+        x = unicycle_step(x.view(n_steps, *shape), u.view(n_steps, -1, CONTROL_DIM), problem.dt).view(n_steps, -1)
+        new_us.append(u)
+        new_xs.append(x)
+    return (
+        torch.stack(new_xs, dim=1).view(n_steps, *xs.shape),
+        torch.stack(new_us, dim=1).view(n_steps, *us.shape),
+    )
+
+
+def ilqr(
+    problem: NavigationProblem,
+    agents: Sequence[int] | None = None,
+    us_init: torch.Tensor | None = None,
+    settings: ILQRSettings = ILQRSettings(),
+) -> ILQRResult:
+    """Potential iLQR on the joint system of `agents` (all robots by default).
+
+    us_init: [K, len(agents), 2] warm start, zero controls if omitted.  Only
+    the pair costs among `agents` are included.  A failed line search (or a
+    non-PD Q_uu) raises mu by `mu_increase` and retries from the same
+    trajectory; success lowers it by `mu_decrease` (to 0 below mu_min).
+    """
+    agents = tuple(range(problem.n_agents)) if agents is None else tuple(agents)
+    game = problem.subproblem(agents)
+    us = torch.zeros(game.horizon, len(agents), CONTROL_DIM, dtype=DTYPE) if us_init is None else us_init.to(DTYPE)
+    xs = game.rollout(us)
+    cost = game.potential(xs, us).item()
+    alphas = torch.tensor(settings.alphas, dtype=DTYPE)
+    mu = settings.mu_init
+    history: list[IterationRecord] = []
+    converged = False
+    for iteration in range(settings.max_iterations):
+        start = time.perf_counter()
+        mu_used = mu
+        A, B = game.linearize(xs, us)
+        l_x, l_u, l_xx, l_uu = game.quadratize(xs, us)
+        gains_and_feedforwards = _backward_pass(A, B, l_x, l_u, l_xx, l_uu, mu)
+        accepted = False
+        if gains_and_feedforwards is not None:
+            candidate_xs, candidate_us = _forward_pass(game, xs, us, *gains_and_feedforwards, alphas)
+            candidate_costs = game.potential(candidate_xs, candidate_us)
+            improving = torch.nonzero(candidate_costs < cost)
+            if improving.numel() > 0:
+                best = improving[0, 0]
+                new_cost = candidate_costs[best].item()
+                converged = (cost - new_cost) < settings.tol * abs(cost)
+                xs, us, cost, accepted = candidate_xs[best], candidate_us[best], new_cost, True
+        if accepted:
+            mu = mu * settings.mu_decrease
+            mu = 0.0 if mu < settings.mu_min else mu
+        else:
+            mu = max(mu * settings.mu_increase, settings.mu_min)
+        history.append(IterationRecord(iteration, cost, time.perf_counter() - start, mu_used, accepted))
+        if converged or mu > settings.mu_max:
+            break
+    return ILQRResult(agents, xs, us, cost, converged, history)
+
+
+def interaction_graph(problem: NavigationProblem, xs: torch.Tensor, coupling_radius: float) -> dict[int, tuple[int, ...]]:
+    """Neighbours of each robot: robots that come within coupling_radius at the same time."""
+    close = (problem.pair_distances(xs) < coupling_radius).any(dim=0)
+    close.fill_diagonal_(False)
+    return {i: tuple(torch.nonzero(close[i]).flatten().tolist()) for i in range(problem.n_agents)}
+
+
+class SubproblemRecord(NamedTuple):
+    agent: int
+    agents: tuple[int, ...]  # the robot first, then its neighbours
+    seconds: float
+    history: list[IterationRecord]
+
+
+@dataclass
+class DPRound:
+    round: int
+    potential: float  # full-game potential of the combined plan
+    seconds: float
+    graph: dict[int, tuple[int, ...]]
+    subproblems: list[SubproblemRecord]
+
+    @property
+    def parallel_seconds(self) -> float:
+        """Time of the round if every robot solved its sub-problem concurrently."""
+        return max(s.seconds for s in self.subproblems)
+
+
+@dataclass
+class DPILQRResult:
+    xs: torch.Tensor  # [K+1, N, 4]
+    us: torch.Tensor  # [K, N, 2]
+    potential: float
+    seconds: float
+    rounds: list[DPRound]
+
+    @property
+    def subproblem_seconds_per_iteration(self) -> float:
+        records = [r for rnd in self.rounds for s in rnd.subproblems for r in s.history]
+        return sum(r.seconds for r in records) / max(len(records), 1)
+
+
+def dp_ilqr(
+    problem: NavigationProblem,
+    coupling_radius: float | None = None,
+    max_rounds: int = 4,
+    round_tol: float = 1e-3,
+    settings: ILQRSettings = ILQRSettings(),
+) -> DPILQRResult:
+    """Distributed potential iLQR.
+
+    Round 0 predicts every robot's plan by solving it alone (empty graph);
+    this is the best guess of where robots go before they know of each
+    other.  Each later round builds the interaction graph from the previous
+    combined plan, solves every robot's neighbourhood game warm-started from
+    that plan, keeps the robot's own controls, and re-rolls the combination
+    (a robot's trajectory depends only on its own controls, so combining is
+    exact).  Rounds stop once the graph no longer changes and the full-game
+    potential improves by less than round_tol (relative), or after max_rounds
+    rounds after the prediction.
+
+    coupling_radius defaults to 3 d_prox: sub-problem solutions move robots
+    by up to about a disc diameter from the prediction, and the margin keeps
+    those who may end up in contact inside each other's sub-problem.
+    """
+    radius = 3.0 * problem.d_prox if coupling_radius is None else coupling_radius
+    start = time.perf_counter()
+    us = torch.zeros(problem.horizon, problem.n_agents, CONTROL_DIM, dtype=DTYPE)
+    graph: dict[int, tuple[int, ...]] = {i: () for i in range(problem.n_agents)}
+    rounds: list[DPRound] = []
+    for round_index in range(max_rounds + 1):
+        round_start = time.perf_counter()
+        combined_us = torch.empty_like(us)
+        records = []
+        for agent, neighbours in graph.items():
+            agents = (agent, *neighbours)
+            solve_start = time.perf_counter()
+            solution = ilqr(problem, agents, us[:, list(agents)], settings)
+            records.append(SubproblemRecord(agent, agents, time.perf_counter() - solve_start, solution.history))
+            combined_us[:, agent] = solution.us[:, 0]
+        us = combined_us
+        xs = problem.rollout(us)
+        potential = problem.potential(xs, us).item()
+        rounds.append(DPRound(round_index, potential, time.perf_counter() - round_start, graph, records))
+        new_graph = interaction_graph(problem, xs, radius)
+        settled = (
+            round_index > 0
+            and new_graph == graph
+            and rounds[-2].potential - potential < round_tol * abs(rounds[-2].potential)
+        )
+        if settled:
+            break
+        graph = new_graph
+    return DPILQRResult(xs, us, potential, time.perf_counter() - start, rounds)
+
+
+@dataclass
+class TrajectoryMetrics:
+    violations: int  # (pair, state) combinations with d < d_prox, each pair once
+    min_distance: float  # over all pairs and states; inf for a single robot
+    goal_distances: torch.Tensor  # [N] final position error
+    goal_reached: torch.Tensor  # [N] bool
+
+    @property
+    def all_reached(self) -> bool:
+        return bool(self.goal_reached.all())
+
+
+def trajectory_metrics(problem: NavigationProblem, xs: torch.Tensor, goal_radius: float = 0.1) -> TrajectoryMetrics:
+    """Safety and success of a plan; a robot has arrived when its final position is within goal_radius."""
+    rows, cols = torch.triu_indices(problem.n_agents, problem.n_agents, offset=1)
+    distances = problem.pair_distances(xs)[:, rows, cols]
+    goal_distances = torch.linalg.vector_norm(xs[-1, :, :2] - problem.goals[:, :2], dim=-1)
+    return TrajectoryMetrics(
+        violations=int((distances < problem.d_prox).sum()),
+        min_distance=distances.min().item() if distances.numel() else math.inf,
+        goal_distances=goal_distances,
+        goal_reached=goal_distances < goal_radius,
+    )

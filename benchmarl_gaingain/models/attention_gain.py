@@ -1,0 +1,371 @@
+"""The attention feedback gain: a BenchMARL ``Model`` for distributed nonlinear feedback gains.
+
+For agent l with neighbour tokens p in N^l (see ``tokens.py``), self-attention layers
+(eq:layers) produce one U x X gain block k^{l,p} per neighbour token, and the action is
+
+    u^l = sum_{p in N^l} k^{l,p}(x_N^l; theta) x^p                       (eq:final_action)
+
+Strictly distributed: a token outside the neighbour set is zeroed before the first layer,
+gets -inf attention logits in every layer and has no term in the sum, so its state cannot
+change the output. For stochastic actors (BenchMARL's loc/scale outputs), the mean is the gain
+form and the scale comes from a separate head psi(x_N^l; alpha) (eq:stochastic_regulator).
+Parameters are per BenchMARL group and do not depend on the number of agents or tokens.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import logging
+import math
+from dataclasses import dataclass, MISSING
+from typing import Dict, Optional, Sequence, Type
+
+import torch
+from benchmarl.models.common import Model, ModelConfig, parse_model_config
+from benchmarl.utils import _read_yaml_config
+from tensordict import TensorDictBase
+from torch import nn, Tensor
+
+from benchmarl_gaingain.models.tokens import (
+    append_extra_tokens,
+    FlatLayout,
+    LAYOUTS,
+    NEIGHBOUR_STATES,
+    SimpleTagLayout,
+    StructuredLayout,
+    Tokens,
+)
+
+_log = logging.getLogger(__name__)
+
+YAML_PATH = importlib.resources.files("benchmarl_gaingain.conf") / "model" / "layers" / "attention_gain.yaml"
+
+
+class GroupLinear(nn.Module):
+    """Affine map with one weight set shared by the team, or one per agent (share_params=False)."""
+
+    def __init__(self, n_param_sets: int, in_features: int, out_features: int, device=None):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)  # torch.nn.Linear's default initialisation range
+        self.weight = nn.Parameter(
+            torch.empty(n_param_sets, in_features, out_features, device=device).uniform_(-bound, bound)
+        )
+        self.bias = nn.Parameter(
+            torch.empty(n_param_sets, out_features, device=device).uniform_(-bound, bound)
+        )
+
+    def forward(self, x: Tensor) -> Tensor:  # x: [*batch, n_agents, n_tokens, in]
+        if self.weight.shape[0] == 1:
+            return x @ self.weight[0] + self.bias[0]
+        return torch.einsum("...ati,aio->...ato", x, self.weight) + self.bias.unsqueeze(-2)
+
+
+class SelfAttentionLayer(nn.Module):
+    """One layer of eq:layers: Q = A X, K = B X, V = C X,
+    Y = chi(softmax(beta(Q) beta(K)^T) beta(V)) over neighbour tokens only, X' = psi(D Y)."""
+
+    def __init__(self, n_param_sets, in_features, out_features, beta, chi, psi, device=None):
+        super().__init__()
+        self.query_key_value = GroupLinear(n_param_sets, in_features, 3 * out_features, device)
+        self.output = GroupLinear(n_param_sets, out_features, out_features, device)
+        self.beta, self.chi, self.psi = beta(), chi(), psi()
+
+    def forward(self, x: Tensor, neighbours: Tensor) -> Tensor:
+        # x: [*batch, n_agents, n_tokens, in]; neighbours: [*batch, n_agents, n_tokens] bool
+        query, key, value = self.beta(self.query_key_value(x)).chunk(3, dim=-1)
+        # The 1/sqrt(d) logit scale (torch's default) keeps tanh-bounded logits from saturating
+        # the softmax at 64 hidden units; a masked key gets weight exactly 0.
+        attended = nn.functional.scaled_dot_product_attention(
+            query, key, value, attn_mask=neighbours.unsqueeze(-2)
+        )
+        return self.psi(self.output(self.chi(attended)))
+
+
+class AttentionStack(nn.Module):
+    """W layers of eq:layers; the last one is linear so gains are not bounded by psi."""
+
+    def __init__(self, n_param_sets, sizes: Sequence[int], beta, chi, psi, device=None):
+        super().__init__()
+        last = len(sizes) - 2
+        self.layers = nn.ModuleList(
+            SelfAttentionLayer(
+                n_param_sets, sizes[i], sizes[i + 1], beta, chi, psi if i < last else nn.Identity, device
+            )
+            for i in range(len(sizes) - 1)
+        )
+
+    def forward(self, x: Tensor, neighbours: Tensor) -> Tensor:
+        for layer in self.layers:
+            x = layer(x, neighbours)
+        return x
+
+
+def _input_name(key) -> str:
+    return key[-1] if isinstance(key, tuple) else key
+
+
+class AttentionGain(Model):
+    """Distributed nonlinear feedback gain from self-attention (see module docstring).
+
+    Args:
+        num_cells: widths of the hidden attention layers; W = len(num_cells) + 1 layers.
+        beta_class, chi_class, psi_class: the activations beta, chi, psi of eq:layers.
+        comm_radius: neighbours are tokens at distance <= comm_radius; None = every token.
+        token_layout: "auto", "simple_tag", "flat" or "structured" (see ``tokens.py``).
+        position_slice: [start, stop) of the agent's position in its input (flat layout).
+    """
+
+    def __init__(
+        self,
+        num_cells: Sequence[int],
+        beta_class: Type[nn.Module],
+        chi_class: Type[nn.Module],
+        psi_class: Type[nn.Module],
+        comm_radius: Optional[float],
+        token_layout: str,
+        position_slice: Optional[Sequence[int]],
+        **kwargs,
+    ):
+        super().__init__(**kwargs)
+        self.comm_radius = comm_radius
+        self.input_names = [_input_name(k) for k in self.in_keys]
+        self.layout = self._build_layout(token_layout, position_slice)
+        self.extra_names = [n for n in self.input_names if n not in self.layout.input_names]
+        if isinstance(self.layout, FlatLayout) and comm_radius is not None and position_slice is None:
+            if self.input_has_agent_dim and not self.centralised:
+                raise ValueError(
+                    f"AttentionGainConfig.comm_radius={comm_radius} needs the agents' positions, "
+                    "but token_layout='flat' has position_slice=None; set position_slice to the "
+                    "[start, stop) indices of the position in the observation, or comm_radius=None"
+                )
+        _log.info("attention_gain for group %r uses token layout %r", self.agent_group, self.layout.name)
+
+        self.output_features = self.output_leaf_spec.shape[-1]
+        self.stochastic = self._outputs_loc_and_scale()
+        self.action_features = self.output_features // 2 if self.stochastic else self.output_features
+
+        probe = self._neighbour_tokens(self._zero_inputs())
+        self.state_dim = probe.state.shape[-1]
+        n_param_sets = 1 if self.share_params else self.n_agents
+        sizes = [probe.features.shape[-1], *num_cells]
+        activations = dict(beta=beta_class, chi=chi_class, psi=psi_class, device=self.device)
+        self.gain_net = AttentionStack(
+            n_param_sets, [*sizes, self.action_features * self.state_dim], **activations
+        )
+        self.scale_net = (
+            AttentionStack(n_param_sets, [*sizes, self.action_features], **activations)
+            if self.stochastic
+            else None
+        )
+
+    # ------------------------------------------------------------------ construction checks
+    def _perform_checks(self):
+        super()._perform_checks()
+        for key, spec in self.input_spec.items(True, True):
+            if self.input_has_agent_dim and (len(spec.shape) < 2 or spec.shape[0] != self.n_agents):
+                raise ValueError(
+                    f"attention_gain input {key!r} has shape {tuple(spec.shape)}; expected "
+                    f"[n_agents={self.n_agents}, ...] since input_has_agent_dim=True"
+                )
+        names = [_input_name(k) for k in self.input_spec.keys(True, True)]
+        if len(set(names)) != len(names):
+            raise ValueError(f"attention_gain needs distinct input names, got keys {self.in_keys}")
+        if self.output_has_agent_dim and self.output_leaf_spec.shape[-2] != self.n_agents:
+            raise ValueError(
+                f"attention_gain output {self.out_key!r} has shape {tuple(self.output_leaf_spec.shape)}; "
+                f"expected [n_agents={self.n_agents}, features]"
+            )
+
+    def _input_shapes(self) -> Dict[str, tuple]:
+        agent_dims = 1 if self.input_has_agent_dim else 0
+        return {
+            _input_name(k): tuple(spec.shape[agent_dims:])
+            for k, spec in self.input_spec.items(True, True)
+        }
+
+    def _build_layout(self, token_layout: str, position_slice):
+        shapes = self._input_shapes()
+        if token_layout != "flat" and position_slice is not None:
+            raise ValueError(
+                f"AttentionGainConfig.position_slice={list(position_slice)} is read only by "
+                f"token_layout='flat'; got token_layout={token_layout!r}"
+            )
+        if token_layout == "auto":
+            token_layout = self._infer_layout(shapes)
+        if token_layout == "structured":
+            return StructuredLayout(shapes)
+        if token_layout == "simple_tag":
+            if "observation" not in shapes or len(shapes["observation"]) != 1:
+                raise ValueError(
+                    f"token_layout='simple_tag' needs a flat 'observation' input; got inputs {shapes}"
+                )
+            return SimpleTagLayout(shapes["observation"][0], self.agent_group, self._group_sizes())
+        for name, shape in shapes.items():
+            if len(shape) != 1:
+                raise ValueError(
+                    f"token_layout='flat' needs flat inputs [features]; input {name!r} has "
+                    f"per-agent shape {shape}"
+                )
+        return FlatLayout({n: s[0] for n, s in shapes.items()}, position_slice)
+
+    def _group_sizes(self) -> Dict[str, int]:
+        return {group: self.action_spec[group].shape[0] for group in self.action_spec.keys()}
+
+    def _infer_layout(self, shapes) -> str:
+        """auto: structured for our scenarios' dict observations; simple_tag when the groups are
+        VMAS simple_tag's and the observation size fits its layout; flat otherwise."""
+        if NEIGHBOUR_STATES in shapes:
+            return "structured"
+        if (
+            self.input_has_agent_dim
+            and "observation" in shapes
+            and len(shapes["observation"]) == 1
+            and set(self.action_spec.keys()) == {"adversary", "agent"}
+        ):
+            try:
+                SimpleTagLayout(shapes["observation"][0], self.agent_group, self._group_sizes())
+                return "simple_tag"
+            except ValueError as mismatch:
+                _log.info("attention_gain: not a simple_tag observation (%s)", mismatch)
+        return "flat"
+
+    def _outputs_loc_and_scale(self) -> bool:
+        """BenchMARL's stochastic continuous actors write loc and scale, concatenated, to
+        (group, "logits"); a NormalParamExtractor splits them afterwards."""
+        if self.is_critic or _input_name(self.out_key) != "logits":
+            return False
+        action = self.action_spec[self.agent_group, "action"]
+        return action.domain == "continuous" and self.output_features == 2 * action.shape[-1]
+
+    def _zero_inputs(self) -> Dict[str, Tensor]:
+        zeros = self.input_spec.zero()
+        return self._read_inputs(zeros)
+
+    # ------------------------------------------------------------------ forward pass
+    def _read_inputs(self, tensordict: TensorDictBase) -> Dict[str, Tensor]:
+        inputs = {name: tensordict.get(key) for name, key in zip(self.input_names, self.in_keys)}
+        if not self.input_has_agent_dim:  # a global state: one pseudo-agent holds it
+            inputs = {name: x.unsqueeze(-2) for name, x in inputs.items()}
+        return inputs
+
+    def _neighbour_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
+        local = append_extra_tokens(
+            self.layout.local_tokens(inputs), [inputs[n] for n in self.extra_names]
+        )
+        if self.centralised:
+            return _pool_team_tokens(local)
+        if self.layout.communicates:
+            positions = self.layout.positions(inputs) if self.layout.position_slice else None
+            return _teammate_tokens(local, positions)
+        return _with_own_flag(local, local.distance.new_ones(local.distance.shape))
+
+    def _forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.out_key, self.feedback(self._read_inputs(tensordict)))
+        return tensordict
+
+    def feedback(self, inputs: Dict[str, Tensor]) -> Tensor:
+        tokens = self._neighbour_tokens(inputs)
+        limit = math.inf if self.comm_radius is None else self.comm_radius
+        neighbours = tokens.distance <= limit  # [*batch, n_agents, n_tokens]; token of self always in
+        keep = neighbours.unsqueeze(-1)
+        features = torch.where(keep, tokens.features, 0.0)
+        state = torch.where(keep, tokens.state, 0.0)
+        if not self.share_params and features.shape[-3] != self.n_agents:
+            # One global state read by each agent's own parameter set.
+            expand = lambda x: x.expand(*x.shape[:-3], self.n_agents, *x.shape[-2:])  # noqa: E731
+            features, state, keep = expand(features), expand(state), expand(keep)
+            neighbours = keep.squeeze(-1)
+
+        gains = self.gain_net(features, neighbours).unflatten(-1, (self.action_features, self.state_dim))
+        # eq:final_action: u^l = sum_p k^{l,p} x^p, over neighbour tokens p only
+        terms = torch.einsum("...tux,...tx->...tu", gains, state)
+        action = torch.where(keep, terms, 0.0).sum(dim=-2)
+        if self.stochastic:
+            # eq:stochastic_regulator: the exploration scale psi(x_N; alpha) from its own head
+            scale_terms = torch.where(keep, self.scale_net(features, neighbours), 0.0)
+            scale = scale_terms.sum(dim=-2) / keep.sum(dim=-2)
+            action = torch.cat([action, scale], dim=-1)
+        if not self.output_has_agent_dim:
+            action = action.mean(dim=-2)
+        return action
+
+
+def _with_own_flag(tokens: Tokens, own: Tensor) -> Tokens:
+    return Tokens(
+        state=tokens.state,
+        features=torch.cat([tokens.features, own.unsqueeze(-1).to(tokens.features.dtype)], -1),
+        distance=tokens.distance,
+    )
+
+
+def _pool_team_tokens(local: Tokens) -> Tokens:
+    """Centralised critics see every teammate's tokens, whatever the distance."""
+    n_agents, n_tokens = local.state.shape[-3:-1]
+
+    state = local.state.flatten(-3, -2).unsqueeze(-3).expand(*local.state.shape[:-3], n_agents, -1, -1)
+    features = local.features.flatten(-3, -2).unsqueeze(-3).expand(
+        *local.features.shape[:-3], n_agents, -1, -1
+    )
+    valid = torch.where(local.distance.isfinite(), 0.0, math.inf).to(local.distance.dtype)
+    distance = valid.flatten(-2, -1).unsqueeze(-2).expand(*valid.shape[:-2], n_agents, -1)
+    own = torch.eye(n_agents, device=state.device).repeat_interleave(n_tokens, dim=-1)
+    return _with_own_flag(Tokens(state, features, distance), own.expand(distance.shape))
+
+
+def _teammate_tokens(local: Tokens, positions: Optional[Tensor]) -> Tokens:
+    """Flat layout: agent l's tokens are the input vectors of its teammates (itself included),
+    at their distance from l (0 when positions are unknown and comm_radius is None)."""
+    n_agents = local.state.shape[-3]
+    share = lambda x: x.squeeze(-2).unsqueeze(-3).expand(*x.shape[:-3], n_agents, n_agents, x.shape[-1])  # noqa: E731
+    if positions is None:
+        distance = local.distance.new_zeros(*local.distance.shape[:-2], n_agents, n_agents)
+    else:
+        distance = torch.linalg.vector_norm(positions.unsqueeze(-2) - positions.unsqueeze(-3), dim=-1)
+    own = torch.eye(n_agents, device=distance.device).expand(distance.shape)
+    return _with_own_flag(Tokens(share(local.state), share(local.features), distance), own)
+
+
+@dataclass
+class AttentionGainConfig(ModelConfig):
+    """Config of :class:`AttentionGain`; fields mirror ``conf/model/layers/attention_gain.yaml``."""
+
+    num_cells: Sequence[int] = MISSING
+    beta_class: Type[nn.Module] = MISSING
+    chi_class: Type[nn.Module] = MISSING
+    psi_class: Type[nn.Module] = MISSING
+    comm_radius: Optional[float] = None
+    token_layout: str = "auto"
+    position_slice: Optional[Sequence[int]] = None
+
+    def __post_init__(self):
+        cells = list(self.num_cells) if isinstance(self.num_cells, Sequence) else None
+        if not cells or any(not isinstance(c, int) or c <= 0 for c in cells):
+            raise ValueError(
+                f"AttentionGainConfig.num_cells={self.num_cells!r}: expected a non-empty list of "
+                "positive ints, e.g. [64, 64]"
+            )
+        if self.comm_radius is not None and not self.comm_radius >= 0:
+            raise ValueError(
+                f"AttentionGainConfig.comm_radius={self.comm_radius!r}: expected a distance >= 0 "
+                "or None (every token a neighbour)"
+            )
+        if self.token_layout not in LAYOUTS:
+            raise ValueError(
+                f"AttentionGainConfig.token_layout={self.token_layout!r}: expected one of {LAYOUTS}"
+            )
+        if self.position_slice is not None:
+            bounds = list(self.position_slice)
+            if len(bounds) != 2 or not 0 <= bounds[0] < bounds[1]:
+                raise ValueError(
+                    f"AttentionGainConfig.position_slice={self.position_slice!r}: expected "
+                    "[start, stop) with 0 <= start < stop"
+                )
+
+    @staticmethod
+    def associated_class():
+        return AttentionGain
+
+    @classmethod
+    def get_from_yaml(cls, path: Optional[str] = None) -> "AttentionGainConfig":
+        """Loads the config from ``path``, by default this package's attention_gain.yaml."""
+        return cls(**parse_model_config(_read_yaml_config(str(path or YAML_PATH))))

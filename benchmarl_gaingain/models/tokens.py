@@ -1,0 +1,231 @@
+"""From BenchMARL inputs to neighbour tokens: the ``x_N^l`` of the paper.
+
+A layout turns one agent's own inputs into a set of *local tokens*. Each token stands for one
+entity the agent knows about (itself, a landmark, another agent) and carries
+
+- ``state``: the entity's state x^p as the agent sees it, the vector that the gain block
+  k^{l,p} multiplies in eq:final_action;
+- ``features``: what the attention layers read (the state plus an entity-type code);
+- ``distance``: how far the entity is from the agent (0 for the agent itself, ``inf`` for
+  padding slots), from which the model builds the neighbour mask with ``comm_radius``.
+
+Layouts never look at other agents' inputs; communication between teammates is the model's
+business (see ``attention_gain.py``), so a layout cannot leak information by construction.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Dict, Optional, Sequence, Tuple
+
+import torch
+from torch import Tensor
+
+LAYOUTS = ("auto", "simple_tag", "flat", "structured")
+
+# Input names read by the structured layout (our own scenarios emit them as a dict observation).
+OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK = "own_state", "neighbour_states", "neighbour_mask"
+
+
+@dataclass
+class Tokens:
+    state: Tensor  # [*batch, n_agents, n_tokens, state_dim]
+    features: Tensor  # [*batch, n_agents, n_tokens, feature_dim]
+    distance: Tensor  # [*batch, n_agents, n_tokens]; token 0 is the agent itself (distance 0)
+
+
+def _type_code(n_types: int, index: int, like: Tensor, n_tokens: int) -> Tensor:
+    code = like.new_zeros(*like.shape[:-1], n_tokens, n_types)
+    code[..., index] = 1.0
+    return code
+
+
+def _pad_last(x: Tensor, size: int) -> Tensor:
+    return torch.nn.functional.pad(x, (0, size - x.shape[-1]))
+
+
+class FlatLayout:
+    """Generic layout for any task: the agent's whole input vector is its only token.
+
+    Teammates become neighbours through communication (the model adds their tokens); their
+    distance comes from ``position_slice`` (the [start, stop) indices of the agent's absolute
+    position inside the input vector), which is needed only when ``comm_radius`` is finite.
+    """
+
+    name = "flat"
+    communicates = True
+
+    def __init__(self, input_sizes: Dict[str, int], position_slice: Optional[Sequence[int]]):
+        self.input_names = list(input_sizes)
+        self.state_dim = sum(input_sizes.values())
+        self.feature_dim = self.state_dim
+        self.position_slice = None if position_slice is None else slice(*position_slice)
+        if position_slice is not None and position_slice[1] > self.state_dim:
+            raise ValueError(
+                f"AttentionGainConfig.position_slice={list(position_slice)} reaches past the "
+                f"input vector of size {self.state_dim} (inputs {input_sizes})"
+            )
+
+    def local_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
+        state = torch.cat([inputs[name] for name in self.input_names], dim=-1).unsqueeze(-2)
+        return Tokens(state=state, features=state, distance=state.new_zeros(state.shape[:-1]))
+
+    def positions(self, inputs: Dict[str, Tensor]) -> Tensor:
+        """Absolute positions of the agents, [*batch, n_agents, dim]."""
+        flat = torch.cat([inputs[name] for name in self.input_names], dim=-1)
+        return flat[..., self.position_slice]
+
+
+class SimpleTagLayout:
+    """Token layout of VMAS ``simple_tag`` observations (``observe_same_team=True``, the default).
+
+    An observation is [own vel (2), own pos (2), landmarks' relative positions (2 L),
+    other agents' relative positions in world order (adversaries first), velocities of the
+    other *good* agents]. Tokens: the agent itself (state = [pos, vel]), each landmark
+    (state = [rel pos, 0, 0]) and each other agent (state = [rel pos, vel or 0]).
+    """
+
+    name = "simple_tag"
+    communicates = False
+    TYPES = ("self", "landmark", "teammate", "opponent")
+    ENTITY_DIM = 4  # [position (2), velocity (2)]
+
+    def __init__(self, obs_size: int, group: str, group_sizes: Dict[str, int]):
+        n_adv, n_good = group_sizes.get("adversary", 0), group_sizes.get("agent", 0)
+        is_adversary = group == "adversary"
+        if set(group_sizes) != {"adversary", "agent"} or group not in group_sizes:
+            raise ValueError(
+                "token_layout='simple_tag' needs the VMAS simple_tag groups 'adversary' and "
+                f"'agent'; got groups {sorted(group_sizes)} and model group {group!r}"
+            )
+        # Others in world order, as VMAS writes them: adversaries first, then good agents.
+        self.other_is_teammate = [is_adversary] * (n_adv - is_adversary) + [not is_adversary] * (
+            n_good - (not is_adversary)
+        )
+        self.other_has_velocity = [False] * (n_adv - is_adversary) + [True] * (
+            n_good - (not is_adversary)
+        )
+        n_others = len(self.other_is_teammate)
+        n_vel = sum(self.other_has_velocity)
+        landmark_dims = obs_size - 4 - 2 * n_others - 2 * n_vel
+        if landmark_dims < 0 or landmark_dims % 2:
+            raise ValueError(
+                f"token_layout='simple_tag': group {group!r} observation has size {obs_size}, "
+                f"expected 4 + 2*num_landmarks + {2 * n_others} (other agents' positions) + "
+                f"{2 * n_vel} (good agents' velocities) for {n_adv} adversaries and "
+                f"{n_good} good agents with observe_same_team=True"
+            )
+        self.n_landmarks = landmark_dims // 2
+        self.n_others = n_others
+        self.state_dim = self.ENTITY_DIM
+        self.feature_dim = self.ENTITY_DIM + len(self.TYPES)
+        self.input_names = ["observation"]
+
+    def local_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
+        obs = inputs["observation"]  # [*batch, n_agents, obs_size]
+        lead = obs.shape[:-1]
+        own_vel, own_pos = obs[..., 0:2], obs[..., 2:4]
+        start = 4
+        landmark_rel = obs[..., start : start + 2 * self.n_landmarks].reshape(*lead, -1, 2)
+        start += 2 * self.n_landmarks
+        others_rel = obs[..., start : start + 2 * self.n_others].reshape(*lead, -1, 2)
+        start += 2 * self.n_others
+        others_vel = others_rel.new_zeros(others_rel.shape)
+        has_vel = torch.tensor(self.other_has_velocity, device=obs.device)
+        others_vel[..., has_vel, :] = obs[..., start:].reshape(*lead, -1, 2)
+
+        self_state = torch.cat([own_pos, own_vel], dim=-1).unsqueeze(-2)
+        landmark_state = _pad_last(landmark_rel, self.ENTITY_DIM)
+        others_state = torch.cat([others_rel, others_vel], dim=-1)
+        state = torch.cat([self_state, landmark_state, others_state], dim=-2)
+
+        n_types = len(self.TYPES)
+        teammate = torch.tensor(self.other_is_teammate, device=obs.device)
+        others_type = torch.where(
+            teammate.unsqueeze(-1),
+            _type_code(n_types, 2, obs, self.n_others),
+            _type_code(n_types, 3, obs, self.n_others),
+        )
+        types = torch.cat(
+            [
+                _type_code(n_types, 0, obs, 1),
+                _type_code(n_types, 1, obs, self.n_landmarks),
+                others_type,
+            ],
+            dim=-2,
+        )
+        distance = torch.cat(
+            [
+                obs.new_zeros(*lead, 1),
+                landmark_rel.norm(dim=-1),
+                others_rel.norm(dim=-1),
+            ],
+            dim=-1,
+        )
+        return Tokens(state=state, features=torch.cat([state, types], dim=-1), distance=distance)
+
+
+class StructuredLayout:
+    """Layout of this package's own scenarios, which observe
+    ``own_state`` [X], ``neighbour_states`` [P, X] and ``neighbour_mask`` [P] (True = neighbour).
+    The scenario applies its own communication graph; padding slots have mask False."""
+
+    name = "structured"
+    communicates = False
+
+    def __init__(self, input_shapes: Dict[str, Tuple[int, ...]]):
+        missing = {OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK} - set(input_shapes)
+        if missing:
+            raise ValueError(
+                f"token_layout='structured' needs observation keys {OWN_STATE!r}, "
+                f"{NEIGHBOUR_STATES!r}, {NEIGHBOUR_MASK!r}; missing {sorted(missing)} "
+                f"in inputs {input_shapes}"
+            )
+        own, neigh, mask = (input_shapes[k] for k in (OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK))
+        if neigh[-1] != own[-1] or neigh[-2] != mask[-1]:
+            raise ValueError(
+                f"token_layout='structured': expected {NEIGHBOUR_STATES} of shape [P, X] with "
+                f"X = {OWN_STATE} size and {NEIGHBOUR_MASK} of shape [P]; got {OWN_STATE} "
+                f"{own}, {NEIGHBOUR_STATES} {neigh}, {NEIGHBOUR_MASK} {mask}"
+            )
+        self.state_dim = own[-1]
+        self.feature_dim = self.state_dim + 2  # + [is self, is neighbour]
+        self.input_names = [OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK]
+
+    def local_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
+        own = inputs[OWN_STATE]  # [*batch, n_agents, X]
+        neighbours = inputs[NEIGHBOUR_STATES]
+        is_neighbour = inputs[NEIGHBOUR_MASK].bool()
+        state = torch.cat([own.unsqueeze(-2), neighbours], dim=-2)
+        n_neighbours = neighbours.shape[-2]
+        types = torch.cat(
+            [_type_code(2, 0, own, 1), _type_code(2, 1, own, n_neighbours)], dim=-2
+        )
+        distance = torch.cat(
+            [
+                own.new_zeros(*own.shape[:-1], 1),
+                torch.where(is_neighbour, 0.0, math.inf).to(own.dtype),
+            ],
+            dim=-1,
+        )
+        return Tokens(state=state, features=torch.cat([state, types], dim=-1), distance=distance)
+
+
+def append_extra_tokens(tokens: Tokens, extras: Sequence[Tensor]) -> Tokens:
+    """Inputs a layout does not read (e.g. the action fed to a Q critic) become one token each,
+    zero-padded to a common size and flagged by one more feature."""
+    if not extras:
+        return tokens
+    state_dim = max([tokens.state.shape[-1]] + [e.shape[-1] for e in extras])
+    feature_dim = max([tokens.features.shape[-1]] + [e.shape[-1] for e in extras])
+    extra = torch.stack([_pad_last(e, max(state_dim, feature_dim)) for e in extras], dim=-2)
+
+    def flagged(x: Tensor, value: float) -> Tensor:
+        return torch.nn.functional.pad(_pad_last(x, feature_dim), (0, 1), value=value)
+
+    return Tokens(
+        state=torch.cat([_pad_last(tokens.state, state_dim), extra[..., :state_dim]], dim=-2),
+        features=torch.cat([flagged(tokens.features, 0.0), flagged(extra[..., :feature_dim], 1.0)], -2),
+        distance=torch.cat([tokens.distance, tokens.distance.new_zeros(extra.shape[:-1])], -1),
+    )

@@ -1,0 +1,178 @@
+"""Paired statistics for the 3v3 pursuit-evasion architecture comparison.
+
+A candidate architecture and a challenged one play the same role against a
+fixed opponent on E episodes that share initial conditions episode by episode,
+so each episode is one paired observation. The per-episode metric is the
+cumulative number of catches; the decision is a one-sided sign test on the
+decisive (non-tied) episodes.
+"""
+
+from dataclasses import asdict, dataclass
+import math
+
+import numpy as np
+import torch
+from scipy.stats import binomtest
+from statsmodels.stats.proportion import proportion_confint
+
+ROLES = ("pursuer", "evader")
+
+
+def _check_positions(name, pos):
+    if not isinstance(pos, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(pos).__name__}")
+    if pos.dim() < 3 or pos.shape[-1] != 2:
+        agents = "P" if name == "pursuer_pos" else "E"
+        raise ValueError(
+            f"{name} has shape {tuple(pos.shape)}; expected [*batch, T, {agents}, 2]"
+        )
+
+
+def cumulative_catches(pursuer_pos, evader_pos, catch_radius=0.125):
+    """Cumulative catches per episode.
+
+    Sums, over time steps k and evaders e, the indicator
+    ``min_p ||q_e(k) - q_p(k)|| <= catch_radius``: an evader within the
+    radius of several pursuers still counts once per step, and a distance of
+    exactly ``catch_radius`` is a catch.
+
+    Args:
+        pursuer_pos: ``[*batch, T, P, 2]`` pursuer positions, ``P >= 1``.
+        evader_pos: ``[*batch, T, E, 2]`` evader positions.
+        catch_radius: non-negative catch distance.
+
+    Returns:
+        ``[*batch]`` int64 tensor of catches.
+    """
+    _check_positions("pursuer_pos", pursuer_pos)
+    _check_positions("evader_pos", evader_pos)
+    if pursuer_pos.shape[-2] == 0:
+        raise ValueError(
+            f"pursuer_pos has shape {tuple(pursuer_pos.shape)}; expected "
+            "[*batch, T, P, 2] with P >= 1 (the nearest pursuer is undefined otherwise)"
+        )
+    if evader_pos.shape[:-2] != pursuer_pos.shape[:-2]:
+        expected = (*pursuer_pos.shape[:-2], "E", 2)
+        raise ValueError(
+            f"evader_pos has shape {tuple(evader_pos.shape)}; expected "
+            f"[*batch, T, E, 2] = {expected} to match pursuer_pos "
+            f"{tuple(pursuer_pos.shape)}"
+        )
+    if not catch_radius >= 0:
+        raise ValueError(f"catch_radius must be >= 0, got {catch_radius}")
+
+    # Broadcast differences instead of torch.cdist: cdist may switch to the
+    # matrix-multiplication formula, whose cancellation error can flip
+    # comparisons at exactly catch_radius.
+    diff = evader_pos.unsqueeze(-2) - pursuer_pos.unsqueeze(-3)  # [*b, T, E, P, 2]
+    nearest = torch.linalg.vector_norm(diff, dim=-1).amin(dim=-1)  # [*b, T, E]
+    return (nearest <= catch_radius).sum(dim=(-2, -1))
+
+
+def _as_1d_array(name, values):
+    if isinstance(values, torch.Tensor):
+        values = values.detach().cpu().numpy()
+    arr = np.asarray(values)
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be 1-D (one value per episode), got shape {arr.shape}")
+    return arr
+
+
+def paired_outcomes(candidate_metric, challenged_metric, role):
+    """Count per-episode wins, losses and ties of the candidate.
+
+    Episode i pairs ``candidate_metric[i]`` with ``challenged_metric[i]``
+    (same initial conditions). A pursuer candidate wins with more catches, an
+    evader candidate wins with fewer.
+
+    Returns:
+        ``(wins, losses, ties)`` as Python ints.
+    """
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    cand = _as_1d_array("candidate_metric", candidate_metric)
+    chal = _as_1d_array("challenged_metric", challenged_metric)
+    if cand.shape != chal.shape:
+        raise ValueError(
+            "candidate_metric and challenged_metric must be paired episode by "
+            f"episode, got lengths {cand.shape[0]} and {chal.shape[0]}"
+        )
+    more = int(np.count_nonzero(cand > chal))
+    fewer = int(np.count_nonzero(cand < chal))
+    ties = int(cand.shape[0]) - more - fewer
+    if role == "pursuer":
+        return more, fewer, ties
+    return fewer, more, ties
+
+
+@dataclass(frozen=True)
+class PairedTestResult:
+    """Outcome of the one-sided sign test.
+
+    ``n = wins + losses`` counts decisive episodes only; ``ties`` is kept for
+    reporting. ``[ci_low, ci_high]`` is the ``1 - alpha`` Wilson interval of
+    ``win_rate``. When ``n == 0`` there is no evidence either way:
+    ``win_rate``, ``ci_low`` and ``ci_high`` are nan, ``p_value`` is 1.0 and
+    ``rejected`` is False.
+    """
+
+    wins: int
+    losses: int
+    ties: int
+    n: int
+    win_rate: float
+    ci_low: float
+    ci_high: float
+    p_value: float
+    rejected: bool
+    alpha: float
+
+    def to_dict(self):
+        return asdict(self)
+
+
+def _check_count(name, value):
+    if isinstance(value, bool) or int(value) != value or value < 0:
+        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+    return int(value)
+
+
+def sign_test(wins, losses, alpha=0.05, ties=0):
+    """One-sided exact sign test that the candidate wins more than it loses.
+
+    H0: P(win | decisive episode) <= 0.5 against H1: > 0.5, evaluated with an
+    exact binomial upper tail on ``wins`` out of ``n = wins + losses``. H0 is
+    rejected when ``p_value <= alpha``. ``ties`` is only recorded: tied
+    episodes carry no information about which architecture is better.
+    """
+    wins = _check_count("wins", wins)
+    losses = _check_count("losses", losses)
+    ties = _check_count("ties", ties)
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
+    n = wins + losses
+    if n == 0:
+        # binomtest rejects n == 0; with no decisive episode H0 cannot be rejected.
+        return PairedTestResult(
+            wins, losses, ties, 0, math.nan, math.nan, math.nan, 1.0, False, alpha
+        )
+    p_value = float(binomtest(wins, n, 0.5, alternative="greater").pvalue)
+    ci_low, ci_high = proportion_confint(wins, n, alpha=alpha, method="wilson")
+    return PairedTestResult(
+        wins=wins,
+        losses=losses,
+        ties=ties,
+        n=n,
+        win_rate=wins / n,
+        ci_low=float(ci_low),
+        ci_high=float(ci_high),
+        p_value=p_value,
+        rejected=bool(p_value <= alpha),
+        alpha=alpha,
+    )
+
+
+def paired_test(candidate_metric, challenged_metric, role, alpha=0.05):
+    """Sign test of the candidate against the challenged architecture in ``role``."""
+    wins, losses, ties = paired_outcomes(candidate_metric, challenged_metric, role)
+    return sign_test(wins, losses, alpha=alpha, ties=ties)

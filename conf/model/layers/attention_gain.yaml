@@ -1,0 +1,16 @@
+name: attention_gain
+
+# Hidden widths of the self-attention layers of eq:layers (W = len(num_cells) + 1 layers;
+# the last one outputs one U x X gain block per neighbour token).
+num_cells: [64, 64]
+# Activations of eq:layers: beta on queries/keys/values, chi after attention, psi after D_w.
+beta_class: torch.nn.Tanh
+chi_class: torch.nn.Tanh
+psi_class: torch.nn.Tanh
+
+# Neighbours are tokens within this distance of the agent; null = every token is a neighbour.
+comm_radius: null
+# How observations become tokens: auto | simple_tag | flat | structured (see README).
+token_layout: auto
+# flat layout only: [start, stop) of the agent's absolute position inside its observation.
+position_slice: null
