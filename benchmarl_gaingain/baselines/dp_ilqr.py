@@ -20,9 +20,10 @@ and a minimiser of Phi is a Nash equilibrium.  Centralized potential iLQR
 minimises Phi over all robots jointly; the distributed variant minimises it
 over each robot's interaction neighbourhood and keeps the robot's own share.
 
-Everything is float64 torch on the CPU.  Derivatives are analytic (the tests
-check them against finite differences and autograd) because autograd through
-a 100-step horizon costs more than the whole backward pass.
+All arithmetic is float64.  Costs and derivatives are torch, vectorised over
+time and robots; derivatives are analytic (the tests check them against
+finite differences and autograd) because autograd through a 100-step horizon
+costs more than the whole backward pass.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 import torch
+from scipy.linalg import lapack
 
 DTYPE = torch.float64
 STATE_DIM = 4
@@ -48,10 +50,16 @@ def _goal_weight(scale: float) -> torch.Tensor:
     return scale * torch.diag(torch.tensor(_GOAL_STATE_WEIGHTS, dtype=DTYPE))
 
 
-def unicycle_step(x: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
-    """Explicit Euler step of unicycles, x [..., 4], u [..., 2] -> [..., 4]."""
+def unicycle_step(x, u, dt: float):
+    """Explicit Euler step of unicycles, x [..., 4], u [..., 2] -> [..., 4].
+
+    Accepts torch tensors or NumPy arrays (the iLQR forward pass runs in NumPy).
+    """
+    array_library = torch if isinstance(x, torch.Tensor) else np
     v, theta = x[..., 2], x[..., 3]
-    rates = torch.stack((v * torch.cos(theta), v * torch.sin(theta), u[..., 0], u[..., 1]), dim=-1)
+    rates = array_library.stack(
+        (v * array_library.cos(theta), v * array_library.sin(theta), u[..., 0], u[..., 1]), axis=-1
+    )
     return x + dt * rates
 
 
@@ -60,11 +68,15 @@ class NavigationProblem:
     """One instance of the navigation game.
 
     x0, goals: [N, 4] start and goal states.  M, R, M_terminal are per-robot
-    weights shared by all robots.  beta = 1000 keeps the equilibrium
-    penetration of a pair below a centimetre in the instances we tried:
-    the pair gradient 2 * beta * (d_prox - d) must balance goal gradients of
-    order |p - g| <= a few metres, so smaller values (100) leave visible
-    violations while much larger ones slow iLQR down through stiffness.
+    weights shared by all robots.
+
+    The hinge C has zero slope at d_prox, so an optimal plan always grazes
+    the disc: a pair that has to pass close settles where the pair gradient
+    2 beta (d_prox - d) balances the goal terms, i.e. a penetration of order
+    1 / beta.  beta = 1e4 keeps that to a few millimetres on the random
+    instances (beta = 1e3 leaves 1-2 cm) while iLQR still converges in 5-30
+    iterations; on much denser arenas than `random_instance` makes, 1e4 can
+    trap iLQR in a poor local minimum.
     """
 
     x0: torch.Tensor
@@ -74,7 +86,7 @@ class NavigationProblem:
     M: torch.Tensor = field(default_factory=lambda: _goal_weight(1.0))
     R: torch.Tensor = field(default_factory=lambda: torch.eye(CONTROL_DIM, dtype=DTYPE))
     M_terminal: torch.Tensor = field(default_factory=lambda: _goal_weight(100.0))
-    beta: float = 1000.0
+    beta: float = 1.0e4
     d_prox: float = 0.5
 
     @property
@@ -106,7 +118,7 @@ class NavigationProblem:
         off_diagonal = ~torch.eye(self.n_agents, dtype=torch.bool)
         return (self.beta * penetration.square() * off_diagonal).sum(dim=-3)
 
-    def _goal_costs(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
+    def goal_costs(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
         """Goal and control terms of each robot's cost, [..., N]."""
         errors = xs - self.goals
         running = torch.einsum("...kni,ij,...knj->...n", errors[..., :-1, :, :], self.M, errors[..., :-1, :, :])
@@ -116,12 +128,12 @@ class NavigationProblem:
 
     def agent_costs(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
         """Individual costs J_i, [..., N]; each pair cost is charged to both robots."""
-        return self._goal_costs(xs, us) + self._pair_cost_matrix(xs).sum(dim=-1)
+        return self.goal_costs(xs, us) + self._pair_cost_matrix(xs).sum(dim=-1)
 
     def potential(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
         """Game potential, [...]; each pair cost is counted once."""
         pair_total = 0.5 * self._pair_cost_matrix(xs).sum(dim=(-2, -1))
-        return self._goal_costs(xs, us).sum(dim=-1) + pair_total
+        return self.goal_costs(xs, us).sum(dim=-1) + pair_total
 
     def linearize(self, xs: torch.Tensor, us: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint Jacobians of the step at every time, A [K, 4N, 4N], B [K, 4N, 2N].
@@ -144,19 +156,22 @@ class NavigationProblem:
     def quadratize(
         self, xs: torch.Tensor, us: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Exact gradient and Hessian of the potential per time step.
+        """Gradient and Gauss-Newton Hessian of the potential per time step.
 
         Returns l_x [K+1, 4N], l_u [K, 2N], l_xx [K+1, 4N, 4N], l_uu [2N, 2N]
         (time-invariant).  The control and state terms never mix, so l_ux = 0.
-        The pair Hessian is indefinite inside the disc; the Levenberg-Marquardt
-        term on Q_uu absorbs that.
+        The gradient is exact.  For the pair terms the Hessian keeps only
+        2 beta grad(d) grad(d)^T: the exact one adds a tangential curvature
+        2 beta (d - d_prox) / d that is negative inside the disc and unbounded
+        as d -> 0, and with it iLQR needed mu ~ 1e3 and about twice the
+        iterations on 7 robots.  The goal terms are quadratic, hence exact.
         """
         n = self.n_agents
-        weights = torch.cat((self.M.expand(xs.shape[0] - 1, 4, 4), self.M_terminal.unsqueeze(0)))
+        weights = torch.cat((self.M.expand(xs.shape[0] - 1, STATE_DIM, STATE_DIM), self.M_terminal.unsqueeze(0)))
         weights_sym = weights + weights.transpose(-1, -2)
         errors = xs - self.goals
         goal_grad = torch.einsum("kij,knj->kni", weights_sym, errors)
-        goal_hess = _block_diagonal(weights_sym.unsqueeze(1).expand(-1, n, 4, 4))
+        goal_hess = _block_diagonal(weights_sym.unsqueeze(1).expand(-1, n, STATE_DIM, STATE_DIM))
 
         positions = xs[..., :2]
         offsets = positions.unsqueeze(-2) - positions.unsqueeze(-3)
@@ -169,7 +184,6 @@ class NavigationProblem:
         pair_grad = 2.0 * self.beta * (slack_ratio.unsqueeze(-1) * offsets).sum(dim=-2)
         units = offsets / safe_distances.unsqueeze(-1)
         outer = units.unsqueeze(-1) * units.unsqueeze(-2)
-        eye2 = torch.eye(2, dtype=DTYPE)
         pair_block = 2.0 * self.beta * active[..., None, None] * outer
         # Robot i's block gathers all its pairs; the (i, j) block is the negated pair block.
         own_blocks = torch.eye(n, dtype=DTYPE)[None, :, None, :, None] * pair_block.sum(dim=2).unsqueeze(-2)
@@ -193,7 +207,7 @@ def _block_diagonal(blocks: torch.Tensor) -> torch.Tensor:
 
 
 def random_instance(
-    n_agents: int, seed: int, cell_size: float = 1.0, **problem_options
+    n_agents: int, seed: int, cell_size: float = 2.0, **problem_options
 ) -> tuple[NavigationProblem, float]:
     """Random starts and goals in a square arena; returns (problem, arena side).
 
@@ -271,50 +285,69 @@ class ILQRResult:
         return sum(r.seconds for r in self.history) / max(len(self.history), 1)
 
 
+# The backward and forward passes are 100 sequential steps of tiny dense
+# algebra, where per-call overhead dominates: NumPy and raw LAPACK calls cost
+# about 1 us against 3-12 us for the torch equivalents, which makes these two
+# loops 3-4 times faster.  Everything vectorisable over time stays in torch.
+
+
 def _backward_pass(A, B, l_x, l_u, l_xx, l_uu, mu):
-    """Riccati recursion; returns (gains, feedforwards) or None if Q_uu is not PD."""
-    steps, n_u, n_x = B.shape[0], B.shape[2], B.shape[1]
-    gains = torch.empty(steps, n_u, n_x, dtype=DTYPE)
-    feedforwards = torch.empty(steps, n_u, dtype=DTYPE)
-    regularisation = mu * torch.eye(n_u, dtype=DTYPE)
+    """Riccati recursion on NumPy arrays.
+
+    Returns (gains [K, n_u, n_x], feedforwards [K, n_u], expected decrease of
+    the full step under the quadratic model), or None if Q_uu is not positive
+    definite.
+    """
+    steps, n_x, n_u = B.shape
+    gains = np.empty((steps, n_u, n_x))
+    feedforwards = np.empty((steps, n_u))
+    regularised_l_uu = l_uu + mu * np.eye(n_u)
+    right_hand_sides = np.empty((n_u, n_x + 1))
     p, P = l_x[-1], l_xx[-1]
+    expected_decrease = 0.0
     for k in range(steps - 1, -1, -1):
         A_k, B_k = A[k], B[k]
-        PA, PB = P @ A_k, P @ B_k
+        PA, BtP = P @ A_k, B_k.T @ P
         Q_x = l_x[k] + A_k.T @ p
         Q_u = l_u[k] + B_k.T @ p
         Q_xx = l_xx[k] + A_k.T @ PA
-        Q_ux = B_k.T @ PA
-        Q_uu = l_uu + B_k.T @ PB + regularisation
-        cholesky, info = torch.linalg.cholesky_ex(Q_uu)
-        if info.item() != 0:
+        Q_ux = BtP @ A_k
+        Q_uu = regularised_l_uu + BtP @ B_k
+        cholesky, info = lapack.dpotrf(Q_uu, lower=1, clean=0)
+        if info != 0:
             return None
-        solution = torch.cholesky_solve(torch.cat((Q_ux, Q_u.unsqueeze(1)), dim=1), cholesky)
+        right_hand_sides[:, :n_x], right_hand_sides[:, n_x] = Q_ux, Q_u
+        solution, _ = lapack.dpotrs(cholesky, right_hand_sides, lower=1)
         K_k, d_k = -solution[:, :n_x], -solution[:, n_x]
         gains[k], feedforwards[k] = K_k, d_k
         # The full (non-simplified) updates stay consistent when Q_uu carries mu.
-        Quu_K_plus_Qux = Q_uu @ K_k + Q_ux
-        p = Q_x + K_k.T @ (Q_uu @ d_k + Q_u) + Q_ux.T @ d_k
-        P = Q_xx + K_k.T @ Quu_K_plus_Qux + Q_ux.T @ K_k
+        Quu_d = Q_uu @ d_k
+        expected_decrease -= d_k @ (Q_u + 0.5 * Quu_d)
+        p = Q_x + K_k.T @ (Quu_d + Q_u) + Q_ux.T @ d_k
+        P = Q_xx + K_k.T @ (Q_uu @ K_k + Q_ux) + Q_ux.T @ K_k
         P = 0.5 * (P + P.T)
-    return gains, feedforwards
+    return gains, feedforwards, expected_decrease
 
 
 def _forward_pass(problem, xs, us, gains, feedforwards, alphas):
     """Closed-loop rollouts for all step sizes at once: xs [S, K+1, n, 4], us [S, K, n, 2]."""
-    n_steps = alphas.shape[0]
-    shape = xs.shape[1:]
-    x = xs[0].reshape(1, -1).expand(n_steps, -1)
-    x_flat_nominal, u_flat_nominal = xs.reshape(xs.shape[0], -1), us.reshape(us.shape[0], -1)
-    new_xs, new_us = [x], []
-    for k in range(us.shape[0]):
-        u = u_flat_nominal[k] + (x - x_flat_nominal[k]) @ gains[k].T + alphas.unsqueeze(1) * feedforwards[k]
-        x = unicycle_step(x.view(n_steps, *shape), u.view(n_steps, -1, CONTROL_DIM), problem.dt).view(n_steps, -1)
-        new_us.append(u)
-        new_xs.append(x)
+    n_candidates, (steps, n_agents) = alphas.shape[0], us.shape[:2]
+    nominal_xs, nominal_us = xs.numpy().reshape(steps + 1, -1), us.numpy().reshape(steps, -1)
+    scaled_feedforwards = alphas[:, None, None] * feedforwards
+    new_xs = np.empty((n_candidates, steps + 1, nominal_xs.shape[1]))
+    new_us = np.empty((n_candidates, steps, nominal_us.shape[1]))
+    new_xs[:, 0] = nominal_xs[0]
+    for k in range(steps):
+        x = new_xs[:, k]
+        u = nominal_us[k] + scaled_feedforwards[:, k] + (x - nominal_xs[k]) @ gains[k].T
+        new_us[:, k] = u
+        next_x = unicycle_step(
+            x.reshape(n_candidates, n_agents, STATE_DIM), u.reshape(n_candidates, n_agents, CONTROL_DIM), problem.dt
+        )
+        new_xs[:, k + 1] = next_x.reshape(n_candidates, -1)
     return (
-        torch.stack(new_xs, dim=1).view(n_steps, *xs.shape),
-        torch.stack(new_us, dim=1).view(n_steps, *us.shape),
+        torch.from_numpy(new_xs).view(n_candidates, *xs.shape),
+        torch.from_numpy(new_us).view(n_candidates, *us.shape),
     )
 
 
@@ -327,16 +360,20 @@ def ilqr(
     """Potential iLQR on the joint system of `agents` (all robots by default).
 
     us_init: [K, len(agents), 2] warm start, zero controls if omitted.  Only
-    the pair costs among `agents` are included.  A failed line search (or a
-    non-PD Q_uu) raises mu by `mu_increase` and retries from the same
-    trajectory; success lowers it by `mu_decrease` (to 0 below mu_min).
+    the pair costs among `agents` are included; the result lists the robots
+    in the order of `agents`.  A failed line search (or a non-PD Q_uu) raises
+    mu by `mu_increase` and retries from the same trajectory; success lowers
+    it by `mu_decrease` (to 0 below mu_min).  Stops when an accepted step
+    improves the cost by less than tol (relative), when no step improves it
+    and the quadratic model predicts less than that, at max_iterations, or
+    once mu exceeds mu_max.
     """
     agents = tuple(range(problem.n_agents)) if agents is None else tuple(agents)
     game = problem.subproblem(agents)
     us = torch.zeros(game.horizon, len(agents), CONTROL_DIM, dtype=DTYPE) if us_init is None else us_init.to(DTYPE)
     xs = game.rollout(us)
     cost = game.potential(xs, us).item()
-    alphas = torch.tensor(settings.alphas, dtype=DTYPE)
+    alphas = np.array(settings.alphas)
     mu = settings.mu_init
     history: list[IterationRecord] = []
     converged = False
@@ -345,10 +382,11 @@ def ilqr(
         mu_used = mu
         A, B = game.linearize(xs, us)
         l_x, l_u, l_xx, l_uu = game.quadratize(xs, us)
-        gains_and_feedforwards = _backward_pass(A, B, l_x, l_u, l_xx, l_uu, mu)
+        backward = _backward_pass(*(t.numpy() for t in (A, B, l_x, l_u, l_xx, l_uu)), mu)
         accepted = False
-        if gains_and_feedforwards is not None:
-            candidate_xs, candidate_us = _forward_pass(game, xs, us, *gains_and_feedforwards, alphas)
+        if backward is not None:
+            gains, feedforwards, expected_decrease = backward
+            candidate_xs, candidate_us = _forward_pass(game, xs, us, gains, feedforwards, alphas)
             candidate_costs = game.potential(candidate_xs, candidate_us)
             improving = torch.nonzero(candidate_costs < cost)
             if improving.numel() > 0:
@@ -356,6 +394,11 @@ def ilqr(
                 new_cost = candidate_costs[best].item()
                 converged = (cost - new_cost) < settings.tol * abs(cost)
                 xs, us, cost, accepted = candidate_xs[best], candidate_us[best], new_cost, True
+            else:
+                # Near a minimum (e.g. a warm start that is already optimal)
+                # rounding defeats every step; raising mu would only waste
+                # iterations when the model promises nothing worth having.
+                converged = expected_decrease < settings.tol * abs(cost)
         if accepted:
             mu = mu * settings.mu_decrease
             mu = 0.0 if mu < settings.mu_min else mu
@@ -367,7 +410,9 @@ def ilqr(
     return ILQRResult(agents, xs, us, cost, converged, history)
 
 
-def interaction_graph(problem: NavigationProblem, xs: torch.Tensor, coupling_radius: float) -> dict[int, tuple[int, ...]]:
+def interaction_graph(
+    problem: NavigationProblem, xs: torch.Tensor, coupling_radius: float
+) -> dict[int, tuple[int, ...]]:
     """Neighbours of each robot: robots that come within coupling_radius at the same time."""
     close = (problem.pair_distances(xs) < coupling_radius).any(dim=0)
     close.fill_diagonal_(False)
@@ -383,7 +428,7 @@ class SubproblemRecord(NamedTuple):
 
 @dataclass
 class DPRound:
-    round: int
+    index: int  # 0 is the prediction round, every robot alone
     potential: float  # full-game potential of the combined plan
     seconds: float
     graph: dict[int, tuple[int, ...]]
@@ -424,19 +469,25 @@ def dp_ilqr(
     combined plan, solves every robot's neighbourhood game warm-started from
     that plan, keeps the robot's own controls, and re-rolls the combination
     (a robot's trajectory depends only on its own controls, so combining is
-    exact).  Rounds stop once the graph no longer changes and the full-game
-    potential improves by less than round_tol (relative), or after max_rounds
-    rounds after the prediction.
+    exact).  Rounds stop once the graph no longer changes and the round
+    improved the best full-game potential by less than round_tol (relative),
+    or after max_rounds rounds after the prediction.
 
-    coupling_radius defaults to 3 d_prox: sub-problem solutions move robots
-    by up to about a disc diameter from the prediction, and the margin keeps
-    those who may end up in contact inside each other's sub-problem.
+    The best combined plan seen is returned.  Rounds need not lower the
+    potential: overlapping neighbourhoods can disagree on who yields, since
+    each robot keeps only its own share of its own neighbourhood's plan.
+
+    coupling_radius defaults to 4 d_prox: sub-problem solutions move robots
+    by up to a disc diameter or so from the prediction, and with 3 d_prox
+    pairs that ended up in contact had too often been planned apart (random
+    7- and 10-robot instances ended 5-10 % inside each other's disc).
     """
-    radius = 3.0 * problem.d_prox if coupling_radius is None else coupling_radius
+    radius = 4.0 * problem.d_prox if coupling_radius is None else coupling_radius
     start = time.perf_counter()
     us = torch.zeros(problem.horizon, problem.n_agents, CONTROL_DIM, dtype=DTYPE)
     graph: dict[int, tuple[int, ...]] = {i: () for i in range(problem.n_agents)}
     rounds: list[DPRound] = []
+    best_xs, best_us, best_potential = None, None, math.inf
     for round_index in range(max_rounds + 1):
         round_start = time.perf_counter()
         combined_us = torch.empty_like(us)
@@ -451,16 +502,14 @@ def dp_ilqr(
         xs = problem.rollout(us)
         potential = problem.potential(xs, us).item()
         rounds.append(DPRound(round_index, potential, time.perf_counter() - round_start, graph, records))
+        improvement = best_potential - potential
+        if potential < best_potential:
+            best_xs, best_us, best_potential = xs, us, potential
         new_graph = interaction_graph(problem, xs, radius)
-        settled = (
-            round_index > 0
-            and new_graph == graph
-            and rounds[-2].potential - potential < round_tol * abs(rounds[-2].potential)
-        )
-        if settled:
+        if round_index > 0 and new_graph == graph and improvement < round_tol * best_potential:
             break
         graph = new_graph
-    return DPILQRResult(xs, us, potential, time.perf_counter() - start, rounds)
+    return DPILQRResult(best_xs, best_us, best_potential, time.perf_counter() - start, rounds)
 
 
 @dataclass
@@ -476,7 +525,11 @@ class TrajectoryMetrics:
 
 
 def trajectory_metrics(problem: NavigationProblem, xs: torch.Tensor, goal_radius: float = 0.1) -> TrajectoryMetrics:
-    """Safety and success of a plan; a robot has arrived when its final position is within goal_radius."""
+    """Safety and success of a plan xs [K+1, N, 4].
+
+    A robot has arrived when its final position is within goal_radius
+    (0.1 m, a fifth of d_prox); speed and heading are not checked.
+    """
     rows, cols = torch.triu_indices(problem.n_agents, problem.n_agents, offset=1)
     distances = problem.pair_distances(xs)[:, rows, cols]
     goal_distances = torch.linalg.vector_norm(xs[-1, :, :2] - problem.goals[:, :2], dim=-1)

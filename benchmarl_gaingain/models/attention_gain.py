@@ -73,11 +73,11 @@ class SelfAttentionLayer(nn.Module):
     def forward(self, x: Tensor, neighbours: Tensor) -> Tensor:
         # x: [*batch, n_agents, n_tokens, in]; neighbours: [*batch, n_agents, n_tokens] bool
         query, key, value = self.beta(self.query_key_value(x)).chunk(3, dim=-1)
-        # The 1/sqrt(d) logit scale (torch's default) keeps tanh-bounded logits from saturating
-        # the softmax at 64 hidden units; a masked key gets weight exactly 0.
-        attended = nn.functional.scaled_dot_product_attention(
-            query, key, value, attn_mask=neighbours.unsqueeze(-2)
-        )
+        # The 1/sqrt(d) logit scale keeps tanh-bounded logits from saturating the softmax;
+        # a non-neighbour key gets logit -inf, so weight exactly 0.
+        logits = (query @ key.transpose(-1, -2)) * query.shape[-1] ** -0.5
+        weights = logits.masked_fill(~neighbours.unsqueeze(-2), -math.inf).softmax(dim=-1)
+        attended = weights @ value
         return self.psi(self.output(self.chi(attended)))
 
 
@@ -98,6 +98,22 @@ class AttentionStack(nn.Module):
         for layer in self.layers:
             x = layer(x, neighbours)
         return x
+
+
+class ScaleHead(nn.Module):
+    """psi(x_N; alpha) of eq:stochastic_regulator: the exploration scale from the mean of the
+    neighbour tokens' features. Its own parameters alpha; small, since it only sets the noise."""
+
+    def __init__(self, n_param_sets, in_features, hidden, out_features, activation, device=None):
+        super().__init__()
+        self.hidden = GroupLinear(n_param_sets, in_features, hidden, device)
+        self.activation = activation()
+        self.out = GroupLinear(n_param_sets, hidden, out_features, device)
+
+    def forward(self, features: Tensor, keep: Tensor) -> Tensor:
+        # features: [*batch, n_agents, n_tokens, F] (zero outside the neighbours); keep: [..., 1]
+        pooled = features.sum(dim=-2, keepdim=True) / keep.sum(dim=-2, keepdim=True)
+        return self.out(self.activation(self.hidden(pooled))).squeeze(-2)
 
 
 def _input_name(key) -> str:
@@ -153,7 +169,7 @@ class AttentionGain(Model):
             n_param_sets, [*sizes, self.action_features * self.state_dim], **activations
         )
         self.scale_net = (
-            AttentionStack(n_param_sets, [*sizes, self.action_features], **activations)
+            ScaleHead(n_param_sets, sizes[0], num_cells[-1], self.action_features, psi_class, self.device)
             if self.stochastic
             else None
         )
@@ -265,8 +281,11 @@ class AttentionGain(Model):
 
     def feedback(self, inputs: Dict[str, Tensor]) -> Tensor:
         tokens = self._neighbour_tokens(inputs)
-        limit = math.inf if self.comm_radius is None else self.comm_radius
-        neighbours = tokens.distance <= limit  # [*batch, n_agents, n_tokens]; token of self always in
+        # [*batch, n_agents, n_tokens]; the agent's own token (distance 0) is always in, and
+        # padding slots (distance inf) never are.
+        neighbours = tokens.distance.isfinite()
+        if self.comm_radius is not None:
+            neighbours = neighbours & (tokens.distance <= self.comm_radius)
         keep = neighbours.unsqueeze(-1)
         features = torch.where(keep, tokens.features, 0.0)
         state = torch.where(keep, tokens.state, 0.0)
@@ -282,9 +301,7 @@ class AttentionGain(Model):
         action = torch.where(keep, terms, 0.0).sum(dim=-2)
         if self.stochastic:
             # eq:stochastic_regulator: the exploration scale psi(x_N; alpha) from its own head
-            scale_terms = torch.where(keep, self.scale_net(features, neighbours), 0.0)
-            scale = scale_terms.sum(dim=-2) / keep.sum(dim=-2)
-            action = torch.cat([action, scale], dim=-1)
+            action = torch.cat([action, self.scale_net(features, keep)], dim=-1)
         if not self.output_has_agent_dim:
             action = action.mean(dim=-2)
         return action

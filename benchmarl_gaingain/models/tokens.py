@@ -92,22 +92,17 @@ class SimpleTagLayout:
     ENTITY_DIM = 4  # [position (2), velocity (2)]
 
     def __init__(self, obs_size: int, group: str, group_sizes: Dict[str, int]):
-        n_adv, n_good = group_sizes.get("adversary", 0), group_sizes.get("agent", 0)
-        is_adversary = group == "adversary"
         if set(group_sizes) != {"adversary", "agent"} or group not in group_sizes:
             raise ValueError(
                 "token_layout='simple_tag' needs the VMAS simple_tag groups 'adversary' and "
                 f"'agent'; got groups {sorted(group_sizes)} and model group {group!r}"
             )
-        # Others in world order, as VMAS writes them: adversaries first, then good agents.
-        self.other_is_teammate = [is_adversary] * (n_adv - is_adversary) + [not is_adversary] * (
-            n_good - (not is_adversary)
-        )
-        self.other_has_velocity = [False] * (n_adv - is_adversary) + [True] * (
-            n_good - (not is_adversary)
-        )
-        n_others = len(self.other_is_teammate)
-        n_vel = sum(self.other_has_velocity)
+        is_adversary = group == "adversary"
+        n_adv, n_good = group_sizes["adversary"], group_sizes["agent"]
+        # Others in world order, as VMAS writes them: adversaries first, then good agents;
+        # only good agents' velocities are observed.
+        others_adversary = [True] * (n_adv - is_adversary) + [False] * (n_good - (not is_adversary))
+        n_others, n_vel = len(others_adversary), others_adversary.count(False)
         landmark_dims = obs_size - 4 - 2 * n_others - 2 * n_vel
         if landmark_dims < 0 or landmark_dims % 2:
             raise ValueError(
@@ -116,52 +111,35 @@ class SimpleTagLayout:
                 f"{2 * n_vel} (good agents' velocities) for {n_adv} adversaries and "
                 f"{n_good} good agents with observe_same_team=True"
             )
-        self.n_landmarks = landmark_dims // 2
-        self.n_others = n_others
+        n_landmarks = landmark_dims // 2
+        self.n_tokens = 1 + n_landmarks + n_others
         self.state_dim = self.ENTITY_DIM
         self.feature_dim = self.ENTITY_DIM + len(self.TYPES)
         self.input_names = ["observation"]
 
+        # Token states are one gather from the observation; index obs_size reads a padded 0.
+        zero = obs_size
+        rows = [[2, 3, 0, 1]]  # own [pos, vel]
+        rows += [[4 + 2 * i, 5 + 2 * i, zero, zero] for i in range(n_landmarks)]
+        pos0, vel0 = 4 + 2 * n_landmarks, 4 + 2 * n_landmarks + 2 * n_others
+        n_seen_vel = 0
+        for j, adversary in enumerate(others_adversary):
+            vel = [zero, zero] if adversary else [vel0 + 2 * n_seen_vel, vel0 + 2 * n_seen_vel + 1]
+            n_seen_vel += not adversary
+            rows.append([pos0 + 2 * j, pos0 + 2 * j + 1, *vel])
+        self.gather_index = torch.tensor(rows).flatten()
+        types = [0] + [1] * n_landmarks + [2 if a == is_adversary else 3 for a in others_adversary]
+        self.type_codes = torch.eye(len(self.TYPES))[types]  # [n_tokens, n_types]
+        self.is_self = torch.arange(self.n_tokens) == 0
+
     def local_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
         obs = inputs["observation"]  # [*batch, n_agents, obs_size]
-        lead = obs.shape[:-1]
-        own_vel, own_pos = obs[..., 0:2], obs[..., 2:4]
-        start = 4
-        landmark_rel = obs[..., start : start + 2 * self.n_landmarks].reshape(*lead, -1, 2)
-        start += 2 * self.n_landmarks
-        others_rel = obs[..., start : start + 2 * self.n_others].reshape(*lead, -1, 2)
-        start += 2 * self.n_others
-        others_vel = others_rel.new_zeros(others_rel.shape)
-        has_vel = torch.tensor(self.other_has_velocity, device=obs.device)
-        others_vel[..., has_vel, :] = obs[..., start:].reshape(*lead, -1, 2)
-
-        self_state = torch.cat([own_pos, own_vel], dim=-1).unsqueeze(-2)
-        landmark_state = _pad_last(landmark_rel, self.ENTITY_DIM)
-        others_state = torch.cat([others_rel, others_vel], dim=-1)
-        state = torch.cat([self_state, landmark_state, others_state], dim=-2)
-
-        n_types = len(self.TYPES)
-        teammate = torch.tensor(self.other_is_teammate, device=obs.device)
-        others_type = torch.where(
-            teammate.unsqueeze(-1),
-            _type_code(n_types, 2, obs, self.n_others),
-            _type_code(n_types, 3, obs, self.n_others),
-        )
-        types = torch.cat(
-            [
-                _type_code(n_types, 0, obs, 1),
-                _type_code(n_types, 1, obs, self.n_landmarks),
-                others_type,
-            ],
-            dim=-2,
-        )
-        distance = torch.cat(
-            [
-                obs.new_zeros(*lead, 1),
-                landmark_rel.norm(dim=-1),
-                others_rel.norm(dim=-1),
-            ],
-            dim=-1,
+        padded = torch.nn.functional.pad(obs, (0, 1))
+        index = self.gather_index.to(obs.device)
+        state = padded[..., index].unflatten(-1, (self.n_tokens, self.ENTITY_DIM))
+        types = self.type_codes.to(obs).expand(*state.shape[:-1], -1)
+        distance = torch.where(
+            self.is_self.to(obs.device), 0.0, torch.linalg.vector_norm(state[..., :2], dim=-1)
         )
         return Tokens(state=state, features=torch.cat([state, types], dim=-1), distance=distance)
 

@@ -1,0 +1,316 @@
+"""Behaviour of the attention feedback gain: locality, permutations, team size, BenchMARL's
+model contract and construction errors."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Composite, Unbounded
+
+from benchmarl_gaingain.models import AttentionGainConfig
+from gain_specs import action_spec, group_spec, make_model, random_observation, simple_tag_model
+
+
+def act(model, obs):
+    td = TensorDict({model.in_keys[0]: obs}, batch_size=obs.shape[:-2])
+    return model(td).get(model.out_key)
+
+
+# ------------------------------------------------------------------ the distributed property
+def _simple_tag_entity_blocks(n_landmarks, n_others):
+    """(position slice, velocity slice or None) of each non-self entity in the observation."""
+    blocks = [(slice(4 + 2 * i, 6 + 2 * i), None) for i in range(n_landmarks)]
+    start = 4 + 2 * n_landmarks
+    return blocks + [(slice(start + 2 * j, start + 2 * j + 2), None) for j in range(n_others)]
+
+
+@pytest.mark.parametrize("radius", [0.3, 0.7, 1.2])
+@pytest.mark.parametrize("teams", [(3, 1), (2, 4)])
+def test_non_neighbour_state_leaves_actions_bit_identical(radius, teams):
+    n_adv, n_good = teams
+    torch.manual_seed(0)
+    model = simple_tag_model(n_adversaries=n_adv, n_good=n_good, comm_radius=radius)
+    obs = random_observation(model, batch=(64,))
+    before = act(model, obs)
+    n_others = n_adv + n_good - 1
+    changed_any_neighbour = False
+    for pos, _ in _simple_tag_entity_blocks(2, n_others):
+        rel = obs[..., pos]
+        outside = rel.norm(dim=-1, keepdim=True) > radius
+        # Push every non-neighbour further away and turn it: it must stay invisible.
+        perturbed = obs.clone()
+        perturbed[..., pos] = torch.where(outside, rel * 1.7 + 0.3 * rel.sign(), rel)
+        assert torch.equal(act(model, perturbed), before)
+        # Moving a neighbour (within the radius) changes the action of the agent that sees it.
+        nudged = obs.clone()
+        nudged[..., pos] = torch.where(outside, rel, rel * 0.9)
+        inside_rows = (~outside).squeeze(-1)
+        if inside_rows.any():
+            changed = (act(model, nudged) != before).any(-1)
+            assert changed[inside_rows].all()
+            changed_any_neighbour = True
+    assert changed_any_neighbour
+
+
+def test_non_neighbour_velocity_is_ignored():
+    torch.manual_seed(1)
+    model = simple_tag_model(n_adversaries=3, n_good=2, comm_radius=0.5)
+    obs = random_observation(model, batch=(128,))
+    before = act(model, obs)
+    good_pos = [slice(4 + 4 + 2 * (2 + j), 4 + 4 + 2 * (2 + j) + 2) for j in range(2)]
+    perturbed = obs.clone()
+    for j, pos in enumerate(good_pos):
+        vel = slice(obs.shape[-1] - 4 + 2 * j, obs.shape[-1] - 2 + 2 * j)
+        far = obs[..., pos].norm(dim=-1, keepdim=True) > 0.5
+        perturbed[..., vel] = torch.where(far, obs[..., vel] + 5.0, obs[..., vel])
+    assert torch.equal(act(model, perturbed), before)
+
+
+@pytest.mark.parametrize("n_agents", [2, 5])
+def test_flat_layout_teammate_beyond_radius_is_invisible(n_agents):
+    torch.manual_seed(2)
+    actions = Composite({"agents": Composite({"action": Unbounded(shape=(n_agents, 2))}, shape=(n_agents,))})
+    model = make_model(
+        group_spec("agents", n_agents, observation=(6,)),
+        group_spec("agents", n_agents, param=(2,)),
+        actions,
+        group="agents",
+        n_agents=n_agents,
+        token_layout="flat",
+        position_slice=[0, 2],
+        comm_radius=1.0,
+    )
+    obs = torch.randn(32, n_agents, 6)
+    obs[:, 0, :2] = 10.0  # agent 0 is far from everyone
+    before = act(model, obs)
+    moved = obs.clone()
+    moved[:, 0, 2:] = torch.randn(32, 4) * 3  # its other features change, it stays far
+    after = act(model, moved)
+    assert torch.equal(after[:, 1:], before[:, 1:])
+    assert not torch.equal(after[:, 0], before[:, 0])  # its own action does depend on itself
+
+
+def test_structured_layout_masked_slot_is_invisible():
+    model = make_model(
+        group_spec("agents", 4, own_state=(3,), neighbour_states=(5, 3), neighbour_mask=(5,)),
+        group_spec("agents", 4, param=(2,)),
+        Composite({"agents": Composite({"action": Unbounded(shape=(4, 2))}, shape=(4,))}),
+        group="agents",
+        n_agents=4,
+    )
+    assert model.layout.name == "structured"
+    own, neigh = torch.randn(16, 4, 3), torch.randn(16, 4, 5, 3)
+    mask = torch.rand(16, 4, 5) > 0.5
+
+    def run(n):
+        td = TensorDict(
+            {("agents", "own_state"): own, ("agents", "neighbour_states"): n, ("agents", "neighbour_mask"): mask},
+            batch_size=(16,),
+        )
+        return model(td).get(model.out_key)
+
+    before = run(neigh)
+    assert torch.equal(run(torch.where(mask.unsqueeze(-1), neigh, neigh * 7 + 1)), before)
+    assert not torch.equal(run(torch.where(mask.unsqueeze(-1), neigh * 1.1, neigh)), before)
+
+
+def test_isolated_agent_acts_from_its_own_token():
+    torch.manual_seed(3)
+    model = simple_tag_model(comm_radius=0.0)
+    obs = random_observation(model, batch=(8,))
+    out = act(model, obs)
+    assert torch.isfinite(out).all()
+    moved = obs.clone()
+    moved[..., 2:4] += 0.5  # its own position is part of its own token
+    assert not torch.equal(act(model, moved), out)
+
+
+# ------------------------------------------------------------------ permutations and team size
+def test_reordering_teammates_in_the_observation_leaves_the_action_unchanged():
+    torch.manual_seed(4)
+    model = simple_tag_model(n_adversaries=4, n_good=1, comm_radius=None)
+    obs = random_observation(model, batch=(32,))
+    start = 4 + 2 * 2  # the three other adversaries' relative positions follow the landmarks
+    blocks = obs[..., start : start + 6].reshape(32, 4, 3, 2)
+    swapped = obs.clone()
+    swapped[..., start : start + 6] = blocks[..., [2, 0, 1], :].reshape(32, 4, 6)
+    torch.testing.assert_close(act(model, swapped), act(model, obs), rtol=0, atol=1e-6)
+
+
+def test_permuting_agents_permutes_actions_with_communication():
+    torch.manual_seed(5)
+    n = 5
+    model = make_model(
+        group_spec("agents", n, observation=(6,)),
+        group_spec("agents", n, param=(2,)),
+        Composite({"agents": Composite({"action": Unbounded(shape=(n, 2))}, shape=(n,))}),
+        group="agents",
+        n_agents=n,
+        token_layout="flat",
+        position_slice=[0, 2],
+        comm_radius=1.5,
+    )
+    obs = torch.randn(16, n, 6)
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    torch.testing.assert_close(act(model, obs[:, perm]), act(model, obs)[:, perm], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("out", ["param", "logits"])
+def test_one_parameter_set_runs_on_3_and_15_agents(out):
+    small = simple_tag_model(n_adversaries=3, n_good=3, out=out, comm_radius=1.0)
+    large = simple_tag_model(n_adversaries=15, n_good=3, out=out, comm_radius=1.0)
+    large.load_state_dict(small.state_dict(), strict=True)
+    obs = random_observation(large, batch=(4,))
+    actions = act(large, obs)
+    assert actions.shape == (4, 15, small.output_features)
+    assert torch.isfinite(actions).all()
+    assert sum(p.numel() for p in small.parameters()) == sum(p.numel() for p in large.parameters())
+
+
+def test_batched_forward_does_not_mix_environments():
+    torch.manual_seed(6)
+    model = simple_tag_model(comm_radius=0.8)
+    obs = random_observation(model, batch=(3, 5))
+    batched = act(model, obs)
+    for i in range(3):
+        for j in range(5):
+            torch.testing.assert_close(act(model, obs[i, j]), batched[i, j], rtol=0, atol=1e-6)
+
+
+# ------------------------------------------------------------------ BenchMARL's model contract
+@pytest.mark.parametrize("share_params", [True, False])
+@pytest.mark.parametrize("centralised", [True, False])
+@pytest.mark.parametrize("input_has_agent_dim", [True, False])
+@pytest.mark.parametrize("batch", [(), (2,), (3, 2)])
+@pytest.mark.parametrize("layout", ["auto", "flat"])
+def test_model_contract_shapes(share_params, centralised, input_has_agent_dim, batch, layout):
+    if not input_has_agent_dim and not centralised:
+        pytest.skip("BenchMARL: inputs without the agent dimension are centralised")
+    n_agents, obs = 3, 16
+    if input_has_agent_dim:
+        input_spec = group_spec("adversary", n_agents, observation=(obs,))
+    else:
+        input_spec = Composite({"state": Unbounded(shape=(obs,))})
+    has_agent_out = not (share_params and centralised)
+    out_shape = (n_agents, 4) if has_agent_out else (4,)
+    output_spec = (
+        group_spec("adversary", n_agents, logits=(4,))
+        if has_agent_out
+        else Composite({"logits": Unbounded(shape=(4,))})
+    )
+    model = make_model(
+        input_spec,
+        output_spec,
+        action_spec(3, 1),
+        centralised=centralised,
+        share_params=share_params,
+        input_has_agent_dim=input_has_agent_dim,
+        token_layout=layout,
+    )
+    td = input_spec.rand(batch)
+    out = model(td).get(model.out_key)
+    assert out.shape == (*batch, *out_shape)
+    assert torch.isfinite(out).all()
+    assert model.stochastic  # an actor writing 2 x action_dim "logits": loc and scale
+
+
+def test_critic_outputs_a_gain_form_value():
+    critic = make_model(
+        group_spec("adversary", 3, observation=(16,)),
+        Composite({"state_value": Unbounded(shape=(1,))}),
+        action_spec(3, 1),
+        centralised=True,
+        is_critic=True,
+    )
+    assert not critic.stochastic and critic.scale_net is None
+    obs = torch.randn(5, 3, 16)
+    value = critic(TensorDict({critic.in_keys[0]: obs}, batch_size=(5,))).get(critic.out_key)
+    assert value.shape == (5, 1)
+
+
+def test_stochastic_actor_scale_head_is_separate_and_local():
+    model = simple_tag_model(out="logits", comm_radius=0.6)
+    assert model.stochastic and model.scale_net is not None
+    obs = random_observation(model, batch=(10,))
+    out = act(model, obs)
+    loc, scale = out.chunk(2, dim=-1)
+    # Changing the scale head's parameters moves the scale only: the mean is the gain form.
+    with torch.no_grad():
+        for p in model.scale_net.parameters():
+            p.add_(0.5)
+    loc2, scale2 = act(model, obs).chunk(2, dim=-1)
+    assert torch.equal(loc2, loc) and not torch.equal(scale2, scale)
+
+
+def test_action_is_the_sum_of_gain_blocks_times_neighbour_states():
+    """eq:final_action by hand: with the gains read out of the network, sum_p k^{l,p} x^p."""
+    torch.manual_seed(7)
+    model = simple_tag_model(comm_radius=0.9)
+    obs = random_observation(model, batch=(6,))
+    inputs = {"observation": obs}
+    tokens = model._neighbour_tokens(inputs)
+    neighbours = tokens.distance <= 0.9
+    features = torch.where(neighbours.unsqueeze(-1), tokens.features, 0.0)
+    gains = model.gain_net(features, neighbours).unflatten(-1, (2, 4))
+    expected = torch.zeros(6, 3, 2)
+    for b in range(6):
+        for agent in range(3):
+            for p in range(tokens.state.shape[-2]):
+                if neighbours[b, agent, p]:
+                    expected[b, agent] += gains[b, agent, p] @ tokens.state[b, agent, p]
+    torch.testing.assert_close(act(model, obs), expected, rtol=1e-5, atol=1e-6)
+
+
+# ------------------------------------------------------------------ construction errors
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("num_cells", [], "num_cells=\\[\\]"),
+        ("num_cells", [64, 0], "num_cells=\\[64, 0\\]"),
+        ("comm_radius", -0.5, "comm_radius=-0.5"),
+        ("token_layout", "graph", "token_layout='graph'"),
+        ("position_slice", [2, 1], "position_slice=\\[2, 1\\]"),
+    ],
+)
+def test_bad_config_fields_name_the_field(field, value, message):
+    cfg = AttentionGainConfig.get_from_yaml()
+    kwargs = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+    kwargs[field] = value
+    with pytest.raises(ValueError, match=message):
+        AttentionGainConfig(**kwargs)
+
+
+def test_layout_that_does_not_add_up_names_sizes():
+    with pytest.raises(ValueError, match="observation has size 15"):
+        make_model(
+            group_spec("adversary", 3, observation=(15,)),
+            group_spec("adversary", 3, param=(2,)),
+            action_spec(3, 1),
+            token_layout="simple_tag",
+        )
+
+
+def test_finite_radius_without_positions_is_an_error():
+    with pytest.raises(ValueError, match="position_slice"):
+        make_model(
+            group_spec("agents", 3, observation=(6,)),
+            group_spec("agents", 3, param=(2,)),
+            Composite({"agents": Composite({"action": Unbounded(shape=(3, 2))}, shape=(3,))}),
+            group="agents",
+            token_layout="flat",
+            comm_radius=1.0,
+        )
+
+
+def test_auto_layout_choice():
+    assert simple_tag_model().layout.name == "simple_tag"
+    assert simple_tag_model(group="agent").layout.name == "simple_tag"
+    generic = make_model(
+        group_spec("agents", 3, observation=(11,)),
+        group_spec("agents", 3, param=(2,)),
+        Composite({"agents": Composite({"action": Unbounded(shape=(3, 2))}, shape=(3,))}),
+        group="agents",
+    )
+    assert generic.layout.name == "flat"
+    assert math.isinf(generic.comm_radius or math.inf)
