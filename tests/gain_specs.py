@@ -75,3 +75,16 @@ def simple_tag_model(group="adversary", n_adversaries=3, n_good=1, n_landmarks=2
 def random_observation(model, batch=(), scale=1.0, generator=None):
     shape = model.input_spec[model.in_keys[0]].shape
     return torch.randn(*batch, *shape, generator=generator) * scale
+
+
+def flat_model(n_agents, obs_size=6, **config):
+    """A model for a generic one-group task ("agents") with flat observations."""
+    actions = Composite({"agents": Composite({"action": Unbounded(shape=(n_agents, 2))}, shape=(n_agents,))})
+    return make_model(
+        group_spec("agents", n_agents, observation=(obs_size,)),
+        group_spec("agents", n_agents, param=(2,)),
+        actions,
+        group="agents",
+        n_agents=n_agents,
+        **config,
+    )

@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl.data import Composite, Unbounded
 
 from benchmarl_gaingain.models import AttentionGainConfig
-from gain_specs import action_spec, group_spec, make_model, random_observation, simple_tag_model
+from gain_specs import action_spec, flat_model, group_spec, make_model, random_observation, simple_tag_model
 
 
 def act(model, obs):
@@ -70,17 +70,7 @@ def test_non_neighbour_velocity_is_ignored():
 @pytest.mark.parametrize("n_agents", [2, 5])
 def test_flat_layout_teammate_beyond_radius_is_invisible(n_agents):
     torch.manual_seed(2)
-    actions = Composite({"agents": Composite({"action": Unbounded(shape=(n_agents, 2))}, shape=(n_agents,))})
-    model = make_model(
-        group_spec("agents", n_agents, observation=(6,)),
-        group_spec("agents", n_agents, param=(2,)),
-        actions,
-        group="agents",
-        n_agents=n_agents,
-        token_layout="flat",
-        position_slice=[0, 2],
-        comm_radius=1.0,
-    )
+    model = flat_model(n_agents, token_layout="flat", position_slice=[0, 2], comm_radius=1.0)
     obs = torch.randn(32, n_agents, 6)
     obs[:, 0, :2] = 10.0  # agent 0 is far from everyone
     before = act(model, obs)
@@ -141,16 +131,7 @@ def test_reordering_teammates_in_the_observation_leaves_the_action_unchanged():
 def test_permuting_agents_permutes_actions_with_communication():
     torch.manual_seed(5)
     n = 5
-    model = make_model(
-        group_spec("agents", n, observation=(6,)),
-        group_spec("agents", n, param=(2,)),
-        Composite({"agents": Composite({"action": Unbounded(shape=(n, 2))}, shape=(n,))}),
-        group="agents",
-        n_agents=n,
-        token_layout="flat",
-        position_slice=[0, 2],
-        comm_radius=1.5,
-    )
+    model = flat_model(n, token_layout="flat", position_slice=[0, 2], comm_radius=1.5)
     obs = torch.randn(16, n, 6)
     perm = torch.tensor([3, 0, 4, 1, 2])
     torch.testing.assert_close(act(model, obs[:, perm]), act(model, obs)[:, perm], rtol=0, atol=1e-6)
@@ -185,8 +166,6 @@ def test_batched_forward_does_not_mix_environments():
 @pytest.mark.parametrize("batch", [(), (2,), (3, 2)])
 @pytest.mark.parametrize("layout", ["auto", "flat"])
 def test_model_contract_shapes(share_params, centralised, input_has_agent_dim, batch, layout):
-    if not input_has_agent_dim and not centralised:
-        pytest.skip("BenchMARL: inputs without the agent dimension are centralised")
     n_agents, obs = 3, 16
     if input_has_agent_dim:
         input_spec = group_spec("adversary", n_agents, observation=(obs,))
@@ -199,7 +178,7 @@ def test_model_contract_shapes(share_params, centralised, input_has_agent_dim, b
         if has_agent_out
         else Composite({"logits": Unbounded(shape=(4,))})
     )
-    model = make_model(
+    build = lambda: make_model(  # noqa: E731
         input_spec,
         output_spec,
         action_spec(3, 1),
@@ -208,6 +187,11 @@ def test_model_contract_shapes(share_params, centralised, input_has_agent_dim, b
         input_has_agent_dim=input_has_agent_dim,
         token_layout=layout,
     )
+    if not input_has_agent_dim and not centralised:
+        with pytest.raises(ValueError, match="centralised"):  # BenchMARL's own rule
+            build()
+        return
+    model = build()
     td = input_spec.rand(batch)
     out = model(td).get(model.out_key)
     assert out.shape == (*batch, *out_shape)
@@ -293,24 +277,12 @@ def test_layout_that_does_not_add_up_names_sizes():
 
 def test_finite_radius_without_positions_is_an_error():
     with pytest.raises(ValueError, match="position_slice"):
-        make_model(
-            group_spec("agents", 3, observation=(6,)),
-            group_spec("agents", 3, param=(2,)),
-            Composite({"agents": Composite({"action": Unbounded(shape=(3, 2))}, shape=(3,))}),
-            group="agents",
-            token_layout="flat",
-            comm_radius=1.0,
-        )
+        flat_model(3, token_layout="flat", comm_radius=1.0)
 
 
 def test_auto_layout_choice():
     assert simple_tag_model().layout.name == "simple_tag"
     assert simple_tag_model(group="agent").layout.name == "simple_tag"
-    generic = make_model(
-        group_spec("agents", 3, observation=(11,)),
-        group_spec("agents", 3, param=(2,)),
-        Composite({"agents": Composite({"action": Unbounded(shape=(3, 2))}, shape=(3,))}),
-        group="agents",
-    )
+    generic = flat_model(3, obs_size=11)
     assert generic.layout.name == "flat"
     assert math.isinf(generic.comm_radius or math.inf)
