@@ -1,0 +1,177 @@
+"""Exported team policies: one small file per BenchMARL group.
+
+A policy file holds the group's trained policy weights together with everything needed to
+rebuild the exact same BenchMARL policy module: task name and config, algorithm config,
+model configs, and the frames it was trained for. Loading rebuilds a BenchMARL experiment
+with a tiny collection budget (nothing is trained) and returns the group's policy, so
+evaluation uses BenchMARL's own action heads (tanh-normal, deterministic tanh, ...).
+BenchMARL checkpoints load through the same function.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+import torch
+from benchmarl.environments import task_config_registry
+from benchmarl.experiment import Experiment, ExperimentConfig
+from benchmarl.models import model_config_registry
+from tensordict.nn import TensorDictModuleBase
+
+from benchmarl_gaingain.plugin import register
+
+FORMAT = "benchmarl-gaingain/policy/1"
+
+# Policy files name our models and tasks by their registry names.
+register()
+
+
+def model_name(model_config) -> str:
+    """The BenchMARL registry name of a model config ("mlp", "attention_gain", ...)."""
+    for name, config_class in model_config_registry.items():
+        if type(model_config) is config_class:
+            return name
+    return type(model_config).__name__
+
+
+def task_name(experiment: Experiment) -> str:
+    return f"{type(experiment.task).env_name()}/{experiment.task.name.lower()}"
+
+
+@dataclass
+class LoadedPolicy:
+    group: str
+    task_name: str
+    task_config: Dict[str, Any]
+    algorithm: str
+    model_name: str
+    frames: int
+    policy: TensorDictModuleBase  # BenchMARL's collection policy of the group
+    experiment: Experiment  # the rebuilt experiment: its env specs, group map, seed
+    source: Path
+
+
+def export_group_policies(experiment: Experiment, out_dir: Path) -> Dict[str, Path]:
+    """Writes ``<out_dir>/<group>.pt`` for every group of ``experiment``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for group, policy in experiment.group_policies.items():
+        path = out_dir / f"{group}.pt"
+        torch.save(
+            {
+                "format": FORMAT,
+                "group": group,
+                "task_name": task_name(experiment),
+                "task_config": copy.deepcopy(experiment.task.config),
+                "algorithm_config": experiment.algorithm_config,
+                "model_config": experiment.model_config,
+                "critic_model_config": experiment.critic_model_config,
+                "share_policy_params": experiment.config.share_policy_params,
+                "frames": experiment.total_frames,
+                "iterations": experiment.n_iters_performed,
+                "seed": experiment.seed,
+                "state_dict": policy.state_dict(),
+            },
+            path,
+        )
+        written[group] = path
+    return written
+
+
+def _evaluation_only_config(save_folder: Path, share_policy_params: bool) -> ExperimentConfig:
+    config = ExperimentConfig.get_from_yaml()
+    config.share_policy_params = share_policy_params
+    config.max_n_iters = 0
+    config.evaluation = False
+    config.loggers = []
+    config.checkpoint_at_end = False
+    config.create_json = False
+    config.on_policy_collected_frames_per_batch = config.off_policy_collected_frames_per_batch = 10
+    config.on_policy_n_envs_per_worker = config.off_policy_n_envs_per_worker = 1
+    config.save_folder = str(save_folder)
+    save_folder.mkdir(parents=True, exist_ok=True)
+    return config
+
+
+def load_group_policy(
+    path: Path,
+    *,
+    group: Optional[str] = None,
+    expected_task: Optional[str] = None,
+    task_overrides: Optional[Dict[str, Any]] = None,
+    scratch: Path = Path("/tmp/benchmarl_gaingain_eval"),
+) -> LoadedPolicy:
+    """Loads an exported policy file, or a BenchMARL checkpoint (then ``group`` is required).
+
+    ``task_overrides`` change the task config for evaluation (e.g. more agents, a number of
+    environments), never the policy. Errors name the file and what was expected.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"policy file {path} does not exist")
+    payload = torch.load(path, map_location="cpu", weights_only=False)
+    if isinstance(payload, dict) and payload.get("format") == FORMAT:
+        meta = payload
+        if group is not None and group != meta["group"]:
+            raise ValueError(f"{path} holds the policy of group {meta['group']!r}, expected group {group!r}")
+    elif isinstance(payload, dict) and "state" in payload and any(k.startswith("loss_") for k in payload):
+        meta = _checkpoint_meta(path, group)
+    else:
+        raise ValueError(f"{path} is neither a benchmarl-gaingain policy file ({FORMAT}) nor a BenchMARL checkpoint")
+    if expected_task is not None and meta["task_name"] != expected_task:
+        raise ValueError(f"{path} was trained on task {meta['task_name']!r}, expected {expected_task!r}")
+    if meta["task_name"] not in task_config_registry:
+        raise ValueError(f"{path}: task {meta['task_name']!r} is not registered in BenchMARL")
+
+    task_config = {**meta["task_config"], **(task_overrides or {})}
+    experiment = Experiment(
+        task=task_config_registry[meta["task_name"]].get_task(task_config),
+        algorithm_config=meta["algorithm_config"],
+        model_config=meta["model_config"],
+        critic_model_config=meta["critic_model_config"],
+        seed=meta["seed"],
+        config=_evaluation_only_config(scratch, meta["share_policy_params"]),
+    )
+    if meta["group"] not in experiment.group_policies:
+        raise ValueError(
+            f"{path}: group {meta['group']!r} is not a group of task {meta['task_name']!r} "
+            f"(groups: {sorted(experiment.group_policies)})"
+        )
+    policy = experiment.group_policies[meta["group"]]
+    policy.load_state_dict(meta["state_dict"])
+    return LoadedPolicy(
+        group=meta["group"],
+        task_name=meta["task_name"],
+        task_config=task_config,
+        algorithm=type(meta["algorithm_config"]).__name__.removesuffix("Config").lower(),
+        model_name=model_name(meta["model_config"]),
+        frames=meta["frames"],
+        policy=policy,
+        experiment=experiment,
+        source=path,
+    )
+
+
+def _checkpoint_meta(path: Path, group: Optional[str]) -> Dict[str, Any]:
+    from benchmarl.hydra_config import reload_experiment_from_file
+
+    if group is None:
+        raise ValueError(f"{path} is a BenchMARL checkpoint: name the group to load")
+    experiment = reload_experiment_from_file(str(path))
+    if group not in experiment.group_policies:
+        raise ValueError(f"{path}: no group {group!r} (groups: {sorted(experiment.group_policies)})")
+    return {
+        "group": group,
+        "task_name": task_name(experiment),
+        "task_config": experiment.task.config,
+        "algorithm_config": experiment.algorithm_config,
+        "model_config": experiment.model_config,
+        "critic_model_config": experiment.critic_model_config,
+        "share_policy_params": experiment.config.share_policy_params,
+        "frames": experiment.total_frames,
+        "seed": experiment.seed,
+        "state_dict": experiment.group_policies[group].state_dict(),
+    }
