@@ -93,6 +93,7 @@ def test_attention_gain_as_a_layer_of_a_sequence():
 
 def run_benchmarl(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
     """``python -m benchmarl.run`` from a folder outside the repository."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     return subprocess.run(
         [sys.executable, "-m", "benchmarl.run", *overrides, *TINY_RUN, f"experiment.save_folder={tmp_path}",
          f"hydra.run.dir={tmp_path / 'hydra'}"],

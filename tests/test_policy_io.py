@@ -82,3 +82,18 @@ def test_errors_name_the_file_and_what_was_expected(trained, tmp_path):
         load_group_policy(junk)
     with pytest.raises(ValueError, match="name the group"):
         load_group_policy(last_checkpoint(trained[0]))
+
+
+def test_export_runs_writes_algorithm_and_architecture_folders(tmp_path):
+    from benchmarl_gaingain.export_policies import export_runs
+    from test_plugin import run_benchmarl
+
+    done = run_benchmarl(tmp_path / "runs", "algorithm=mappo", "model=attention_gain", "task=vmas/simple_tag")
+    assert done.returncode == 0, done.stderr[-2000:]
+    written = export_runs([tmp_path / "runs"], tmp_path / "policies")
+    (files,) = written.values()
+    assert files["adversary"] == tmp_path / "policies" / "mappo" / "attention_gain" / "adversary.pt"
+    loaded = load_group_policy(files["agent"], expected_task="vmas/simple_tag", scratch=tmp_path)
+    assert loaded.frames == 100 and loaded.algorithm == "mappo"
+    with pytest.raises(FileNotFoundError, match="no BenchMARL checkpoints"):
+        export_runs([tmp_path / "policies"], tmp_path / "elsewhere")
