@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -52,8 +53,7 @@ def seconds_per_iteration(model_name: str, iterations: int, frames: int, seed: i
     config.checkpoint_interval = 0
     config.checkpoint_at_end = False
     config.create_json = False
-    config.save_folder = str(Path("results/bench/runs").resolve())
-    Path(config.save_folder).mkdir(parents=True, exist_ok=True)
+    config.save_folder = tempfile.mkdtemp(prefix="gaingain_bench_")
     timer = IterationTimer()
     experiment = Experiment(
         task=VmasTask.SIMPLE_TAG.get_from_yaml(),
