@@ -88,3 +88,22 @@ def flat_model(n_agents, obs_size=6, **config):
         n_agents=n_agents,
         **config,
     )
+
+
+def pursuit_evasion_model(group="pursuer", n_pursuers=3, n_evaders=3, n_obstacles=2, **config):
+    n_agents = n_pursuers if group == "pursuer" else n_evaders
+    obs = 4 + 2 * n_obstacles + 5 * (n_pursuers + n_evaders - 1)
+    actions = Composite(
+        {
+            g: Composite({"action": Bounded(-1.0, 1.0, shape=(n, 2))}, shape=(n,))
+            for g, n in (("pursuer", n_pursuers), ("evader", n_evaders))
+        }
+    )
+    return make_model(
+        group_spec(group, n_agents, observation=(obs,)),
+        group_spec(group, n_agents, param=(2,)),
+        actions,
+        group=group,
+        n_agents=n_agents,
+        **config,
+    )

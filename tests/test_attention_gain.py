@@ -9,7 +9,15 @@ from tensordict import TensorDict
 from torchrl.data import Composite, Unbounded
 
 from benchmarl_gaingain.models import AttentionGainConfig
-from gain_specs import action_spec, flat_model, group_spec, make_model, random_observation, simple_tag_model
+from gain_specs import (
+    action_spec,
+    flat_model,
+    group_spec,
+    make_model,
+    pursuit_evasion_model,
+    random_observation,
+    simple_tag_model,
+)
 
 
 def act(model, obs):
@@ -286,3 +294,24 @@ def test_auto_layout_choice():
     generic = flat_model(3, obs_size=11)
     assert generic.layout.name == "flat"
     assert math.isinf(generic.comm_radius or math.inf)
+
+
+@pytest.mark.parametrize("group", ["pursuer", "evader"])
+def test_pursuit_evasion_hidden_agents_are_invisible(group):
+    torch.manual_seed(8)
+    model = pursuit_evasion_model(group=group, comm_radius=None)
+    assert model.layout.name == "pursuit_evasion"
+    obs = random_observation(model, batch=(64,))
+    first_other = 4 + 2 * 2
+    flags = obs[..., first_other + 4 :: 5]
+    obs[..., first_other + 4 :: 5] = (flags > 0).float()
+    before = act(model, obs)
+    perturbed = obs.clone()
+    for j in range(5):
+        block = slice(first_other + 5 * j, first_other + 5 * j + 4)
+        hidden = obs[..., first_other + 5 * j + 4 : first_other + 5 * j + 5] < 0.5
+        perturbed[..., block] = torch.where(hidden, obs[..., block] * 3 - 1, obs[..., block])
+    assert torch.equal(act(model, perturbed), before)
+    revealed = obs.clone()
+    revealed[..., first_other + 4] = 1 - obs[..., first_other + 4]  # flip one agent's visibility
+    assert not torch.equal(act(model, revealed), before)

@@ -28,10 +28,10 @@ from torch import nn, Tensor
 
 from benchmarl_gaingain.models.tokens import (
     append_extra_tokens,
+    ENTITY_LAYOUTS,
     FlatLayout,
     LAYOUTS,
     NEIGHBOUR_STATES,
-    SimpleTagLayout,
     StructuredLayout,
     Tokens,
 )
@@ -210,12 +210,13 @@ class AttentionGain(Model):
             token_layout = self._infer_layout(shapes)
         if token_layout == "structured":
             return StructuredLayout(shapes)
-        if token_layout == "simple_tag":
+        if token_layout in ENTITY_LAYOUTS:
             if "observation" not in shapes or len(shapes["observation"]) != 1:
                 raise ValueError(
-                    f"token_layout='simple_tag' needs a flat 'observation' input; got inputs {shapes}"
+                    f"token_layout={token_layout!r} needs a flat 'observation' input; got inputs {shapes}"
                 )
-            return SimpleTagLayout(shapes["observation"][0], self.agent_group, self._group_sizes())
+            layout_class, _ = ENTITY_LAYOUTS[token_layout]
+            return layout_class(shapes["observation"][0], self.agent_group, self._group_sizes())
         for name, shape in shapes.items():
             if len(shape) != 1:
                 raise ValueError(
@@ -228,21 +229,19 @@ class AttentionGain(Model):
         return {group: self.action_spec[group].shape[0] for group in self.action_spec.keys()}
 
     def _infer_layout(self, shapes) -> str:
-        """auto: structured for our scenarios' dict observations; simple_tag when the groups are
-        VMAS simple_tag's and the observation size fits its layout; flat otherwise."""
+        """auto: structured for our scenarios' dict observations; an entity layout when the
+        groups are those it reads (simple_tag's, or our 3v3's) and the observation size fits
+        it; flat otherwise."""
         if NEIGHBOUR_STATES in shapes:
             return "structured"
-        if (
-            self.input_has_agent_dim
-            and "observation" in shapes
-            and len(shapes["observation"]) == 1
-            and set(self.action_spec.keys()) == {"adversary", "agent"}
-        ):
-            try:
-                SimpleTagLayout(shapes["observation"][0], self.agent_group, self._group_sizes())
-                return "simple_tag"
-            except ValueError as mismatch:
-                _log.info("attention_gain: not a simple_tag observation (%s)", mismatch)
+        flat_observation = "observation" in shapes and len(shapes["observation"]) == 1
+        for name, (layout_class, groups) in ENTITY_LAYOUTS.items():
+            if self.input_has_agent_dim and flat_observation and set(self.action_spec.keys()) == set(groups):
+                try:
+                    layout_class(shapes["observation"][0], self.agent_group, self._group_sizes())
+                    return name
+                except ValueError as mismatch:
+                    _log.info("attention_gain: not a %s observation (%s)", name, mismatch)
         return "flat"
 
     def _outputs_loc_and_scale(self) -> bool:

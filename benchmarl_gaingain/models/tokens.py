@@ -22,7 +22,7 @@ from typing import Dict, Optional, Sequence, Tuple
 import torch
 from torch import Tensor
 
-LAYOUTS = ("auto", "simple_tag", "flat", "structured")
+LAYOUTS = ("auto", "simple_tag", "pursuit_evasion", "flat", "structured")
 
 # Input names read by the structured layout (our own scenarios emit them as a dict observation).
 OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK = "own_state", "neighbour_states", "neighbour_mask"
@@ -77,30 +77,64 @@ class FlatLayout:
         return flat[..., self.position_slice]
 
 
-class SimpleTagLayout:
-    """Token layout of VMAS ``simple_tag`` observations (``observe_same_team=True``, the default).
+class EntityLayout:
+    """Tokens gathered from a flat observation of entity blocks: the agent itself
+    (state [pos, vel]), static entities ([rel pos, 0, 0]) and other agents ([rel pos, vel]).
 
-    An observation is [own vel (2), own pos (2), landmarks' relative positions (2 L),
-    other agents' relative positions in world order (adversaries first), velocities of the
-    other *good* agents]. Tokens: the agent itself (state = [pos, vel]), each landmark
-    (state = [rel pos, 0, 0]) and each other agent (state = [rel pos, vel or 0]).
+    Subclasses describe where each entity's numbers sit in the observation; the tokens are
+    then one gather. An optional visibility flag per agent marks entities the task hid.
     """
 
-    name = "simple_tag"
     communicates = False
     TYPES = ("self", "landmark", "teammate", "opponent")
     ENTITY_DIM = 4  # [position (2), velocity (2)]
 
+    def __init__(self, obs_size: int, rows: Sequence[Sequence[int]], types: Sequence[int], flags: Sequence[int]):
+        # rows[t]: observation indices of token t's [pos_x, pos_y, vel_x, vel_y]; index
+        # obs_size reads a padded 0. flags[t]: index of its visibility flag, or obs_size + 1
+        # (a padded 1: always visible).
+        self.n_tokens = len(rows)
+        self.state_dim = self.ENTITY_DIM
+        self.feature_dim = self.ENTITY_DIM + len(self.TYPES)
+        self.input_names = ["observation"]
+        self.gather_index = torch.tensor(rows).flatten()
+        self.flag_index = torch.tensor(flags)
+        self.type_codes = torch.eye(len(self.TYPES))[list(types)]  # [n_tokens, n_types]
+        self.is_self = torch.arange(self.n_tokens) == 0
+
+    def local_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
+        obs = inputs["observation"]  # [*batch, n_agents, obs_size]
+        padded = torch.nn.functional.pad(torch.nn.functional.pad(obs, (0, 1)), (0, 1), value=1.0)
+        state = padded[..., self.gather_index.to(obs.device)].unflatten(-1, (self.n_tokens, self.ENTITY_DIM))
+        visible = padded[..., self.flag_index.to(obs.device)] > 0.5
+        types = self.type_codes.to(obs).expand(*state.shape[:-1], -1)
+        distance = torch.where(
+            self.is_self.to(obs.device), 0.0, torch.linalg.vector_norm(state[..., :2], dim=-1)
+        )
+        distance = torch.where(visible, distance, math.inf)
+        return Tokens(state=state, features=torch.cat([state, types], dim=-1), distance=distance)
+
+
+def _check_groups(layout: str, group: str, group_sizes: Dict[str, int], expected: Tuple[str, str]) -> None:
+    if set(group_sizes) != set(expected) or group not in group_sizes:
+        raise ValueError(
+            f"token_layout={layout!r} needs the groups {list(expected)}; got groups "
+            f"{sorted(group_sizes)} and model group {group!r}"
+        )
+
+
+class SimpleTagLayout(EntityLayout):
+    """VMAS ``simple_tag`` observations (``observe_same_team=True``, the default):
+    [own vel (2), own pos (2), landmarks' relative positions (2 L), other agents' relative
+    positions in world order (adversaries first), velocities of the other *good* agents]."""
+
+    name = "simple_tag"
+
     def __init__(self, obs_size: int, group: str, group_sizes: Dict[str, int]):
-        if set(group_sizes) != {"adversary", "agent"} or group not in group_sizes:
-            raise ValueError(
-                "token_layout='simple_tag' needs the VMAS simple_tag groups 'adversary' and "
-                f"'agent'; got groups {sorted(group_sizes)} and model group {group!r}"
-            )
+        _check_groups(self.name, group, group_sizes, ("adversary", "agent"))
         is_adversary = group == "adversary"
         n_adv, n_good = group_sizes["adversary"], group_sizes["agent"]
-        # Others in world order, as VMAS writes them: adversaries first, then good agents;
-        # only good agents' velocities are observed.
+        # Only good agents' velocities are observed.
         others_adversary = [True] * (n_adv - is_adversary) + [False] * (n_good - (not is_adversary))
         n_others, n_vel = len(others_adversary), others_adversary.count(False)
         landmark_dims = obs_size - 4 - 2 * n_others - 2 * n_vel
@@ -112,36 +146,51 @@ class SimpleTagLayout:
                 f"{n_good} good agents with observe_same_team=True"
             )
         n_landmarks = landmark_dims // 2
-        self.n_tokens = 1 + n_landmarks + n_others
-        self.state_dim = self.ENTITY_DIM
-        self.feature_dim = self.ENTITY_DIM + len(self.TYPES)
-        self.input_names = ["observation"]
-
-        # Token states are one gather from the observation; index obs_size reads a padded 0.
-        zero = obs_size
-        rows = [[2, 3, 0, 1]]  # own [pos, vel]
-        rows += [[4 + 2 * i, 5 + 2 * i, zero, zero] for i in range(n_landmarks)]
-        pos0, vel0 = 4 + 2 * n_landmarks, 4 + 2 * n_landmarks + 2 * n_others
-        n_seen_vel = 0
+        zero, visible = obs_size, obs_size + 1
+        rows = [[2, 3, 0, 1]] + [[4 + 2 * i, 5 + 2 * i, zero, zero] for i in range(n_landmarks)]
+        pos0 = 4 + 2 * n_landmarks
+        velocity_starts = iter(range(pos0 + 2 * n_others, obs_size, 2))
         for j, adversary in enumerate(others_adversary):
-            vel = [zero, zero] if adversary else [vel0 + 2 * n_seen_vel, vel0 + 2 * n_seen_vel + 1]
-            n_seen_vel += not adversary
-            rows.append([pos0 + 2 * j, pos0 + 2 * j + 1, *vel])
-        self.gather_index = torch.tensor(rows).flatten()
+            if adversary:
+                velocity = [zero, zero]
+            else:
+                start = next(velocity_starts)
+                velocity = [start, start + 1]
+            rows.append([pos0 + 2 * j, pos0 + 2 * j + 1, *velocity])
         types = [0] + [1] * n_landmarks + [2 if a == is_adversary else 3 for a in others_adversary]
-        self.type_codes = torch.eye(len(self.TYPES))[types]  # [n_tokens, n_types]
-        self.is_self = torch.arange(self.n_tokens) == 0
+        super().__init__(obs_size, rows, types, [visible] * len(rows))
 
-    def local_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
-        obs = inputs["observation"]  # [*batch, n_agents, obs_size]
-        padded = torch.nn.functional.pad(obs, (0, 1))
-        index = self.gather_index.to(obs.device)
-        state = padded[..., index].unflatten(-1, (self.n_tokens, self.ENTITY_DIM))
-        types = self.type_codes.to(obs).expand(*state.shape[:-1], -1)
-        distance = torch.where(
-            self.is_self.to(obs.device), 0.0, torch.linalg.vector_norm(state[..., :2], dim=-1)
+
+class PursuitEvasionLayout(EntityLayout):
+    """This package's ``simple_tag_3v3`` observations (groups ``pursuer`` and ``evader``):
+    [own vel (2), own pos (2), obstacles' relative positions (2 L), then per other agent in
+    world order (pursuers first): relative position (2), velocity (2), visibility flag (1)]."""
+
+    name = "pursuit_evasion"
+
+    def __init__(self, obs_size: int, group: str, group_sizes: Dict[str, int]):
+        _check_groups(self.name, group, group_sizes, ("pursuer", "evader"))
+        is_pursuer = group == "pursuer"
+        others_pursuer = [True] * (group_sizes["pursuer"] - is_pursuer) + [False] * (
+            group_sizes["evader"] - (not is_pursuer)
         )
-        return Tokens(state=state, features=torch.cat([state, types], dim=-1), distance=distance)
+        n_others = len(others_pursuer)
+        obstacle_dims = obs_size - 4 - 5 * n_others
+        if obstacle_dims < 0 or obstacle_dims % 2:
+            raise ValueError(
+                f"token_layout='pursuit_evasion': group {group!r} observation has size {obs_size}, "
+                f"expected 4 + 2*num_obstacles + 5*{n_others} (other agents' position, velocity, flag)"
+            )
+        n_obstacles = obstacle_dims // 2
+        zero, visible = obs_size, obs_size + 1
+        rows = [[2, 3, 0, 1]] + [[4 + 2 * i, 5 + 2 * i, zero, zero] for i in range(n_obstacles)]
+        flags = [visible] * len(rows)
+        for j in range(n_others):
+            block = 4 + 2 * n_obstacles + 5 * j
+            rows.append(list(range(block, block + 4)))
+            flags.append(block + 4)
+        types = [0] + [1] * n_obstacles + [2 if p == is_pursuer else 3 for p in others_pursuer]
+        super().__init__(obs_size, rows, types, flags)
 
 
 class StructuredLayout:
@@ -207,3 +256,10 @@ def append_extra_tokens(tokens: Tokens, extras: Sequence[Tensor]) -> Tokens:
         features=torch.cat([flagged(tokens.features, 0.0), flagged(extra[..., :feature_dim], 1.0)], -2),
         distance=torch.cat([tokens.distance, tokens.distance.new_zeros(extra.shape[:-1])], -1),
     )
+
+
+# Entity layouts by name, with the BenchMARL groups each one reads.
+ENTITY_LAYOUTS = {
+    SimpleTagLayout.name: (SimpleTagLayout, ("adversary", "agent")),
+    PursuitEvasionLayout.name: (PursuitEvasionLayout, ("pursuer", "evader")),
+}
