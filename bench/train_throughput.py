@@ -4,7 +4,7 @@
 
 Runs the models one after another (never two at once: they would slow each other), with
 BenchMARL's default experiment settings (6000 frames per iteration) unless told otherwise,
-drops the first iteration (warm-up), and prints seconds per iteration and the ratio to MLP.
+drops the first iteration (warm-up, and compilation for attention_gain_compiled), and prints seconds per iteration and the ratio to MLP.
 Writes results/bench/train_throughput.json with the command, versions and timings.
 """
 
@@ -27,9 +27,16 @@ from benchmarl.models import GnnConfig, MlpConfig
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.versions import package_versions
 
+def compiled_attention_gain() -> AttentionGainConfig:
+    config = AttentionGainConfig.get_from_yaml()
+    config.compile = True
+    return config
+
+
 MODELS = {
     "mlp": MlpConfig.get_from_yaml,
     "attention_gain": AttentionGainConfig.get_from_yaml,
+    "attention_gain_compiled": compiled_attention_gain,
     "gnn": GnnConfig.get_from_yaml,
 }
 

@@ -129,6 +129,7 @@ class AttentionGain(Model):
         comm_radius: neighbours are tokens at distance <= comm_radius; None = every token.
         token_layout: "auto", "simple_tag", "flat" or "structured" (see ``tokens.py``).
         position_slice: [start, stop) of the agent's position in its input (flat layout).
+        compile: run the forward pass through ``torch.compile``.
     """
 
     def __init__(
@@ -140,6 +141,7 @@ class AttentionGain(Model):
         comm_radius: Optional[float],
         token_layout: str,
         position_slice: Optional[Sequence[int]],
+        compile: bool,
         **kwargs,
     ):
         super().__init__(**kwargs)
@@ -173,6 +175,10 @@ class AttentionGain(Model):
             if self.stochastic
             else None
         )
+        # Fusing the many small per-token ops roughly halves a training step on CPU, for a
+        # one-off compilation of about a minute per process; dynamic shapes because
+        # collection and training call the model with different batch sizes.
+        self._feedback = torch.compile(self.feedback, dynamic=True) if compile else self.feedback
 
     # ------------------------------------------------------------------ construction checks
     def _perform_checks(self):
@@ -275,7 +281,7 @@ class AttentionGain(Model):
         return _with_own_flag(local, local.distance.new_ones(local.distance.shape))
 
     def _forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.out_key, self.feedback(self._read_inputs(tensordict)))
+        tensordict.set(self.out_key, self._feedback(self._read_inputs(tensordict)))
         return tensordict
 
     def feedback(self, inputs: Dict[str, Tensor]) -> Tensor:
@@ -352,6 +358,7 @@ class AttentionGainConfig(ModelConfig):
     comm_radius: Optional[float] = None
     token_layout: str = "auto"
     position_slice: Optional[Sequence[int]] = None
+    compile: bool = False
 
     def __post_init__(self):
         cells = list(self.num_cells) if isinstance(self.num_cells, Sequence) else None

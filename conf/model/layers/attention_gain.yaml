@@ -14,3 +14,6 @@ comm_radius: null
 token_layout: auto
 # flat layout only: [start, stop) of the agent's absolute position inside its observation.
 position_slice: null
+# torch.compile the forward pass: about 2x faster training steps on CPU after a one-off
+# compilation of about a minute per process.
+compile: false

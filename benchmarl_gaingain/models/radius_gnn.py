@@ -1,0 +1,255 @@
+"""``radius_gnn``: BenchMARL's ``Gnn`` on a radius graph built with ``torch.cdist``, behind an MLP
+feature encoder; the paper's GNN baseline (a graph attention network, GATv2, with [256, 256, 256]
+Tanh feature encoders).
+
+BenchMARL's ``topology=from_pos`` builds the radius graph with ``torch_geometric``'s
+``radius_graph``, which needs pyg-lib or torch_cluster. Here the graph is BenchMARL's ``topology``
+(``full`` or ``empty``, with ``self_loops``) with every edge between agents farther apart than
+``edge_radius`` removed, distances from ``torch.cdist``; ``edge_radius: null`` keeps the topology
+as it is. As in BenchMARL, the nodes are the agents of the model's group, the node features are
+the inputs (the observation), edge attributes ([relative position, distance], [relative velocity])
+come from a ``position_key`` / ``velocity_key`` of dict observations, and a centralised model
+mean-pools the nodes.
+
+Positions come from ``position_key`` or, for flat observations, from ``position_slice``: the
+[start, stop) indices of the agent's absolute position in its input vector (the inputs
+concatenated in ``in_keys`` order, as ``attention_gain``'s ``flat`` layout reads it). A slice only
+defines the graph: its positions stay in the node features and add no edge attributes, exactly
+like a task whose observation has no separate position key.
+
+Feature encoder. BenchMARL's ``Gnn`` is one graph convolution from the inputs straight to the
+outputs. A ``model=sequence`` of ``mlp`` then ``gnn`` would give it an encoder, but the GNN layer
+of a sequence sees the MLP's features, not the observation, so it could not read the positions
+for the graph. The encoder (``encoder_num_cells``, ``encoder_activation_class``) is therefore
+part of this model: each parameter set is ``EncodedConv`` = node-wise MLP, then the convolution,
+handed to ``Gnn`` as its ``gnn_class``, so that ``Gnn`` still sizes it, gives it ``edge_dim`` and
+makes one per agent when parameters are not shared.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.resources
+import inspect
+from dataclasses import dataclass, field
+from typing import Optional, Sequence, Type
+
+import torch
+import torch_geometric
+from benchmarl.models.common import parse_model_config
+from benchmarl.models.gnn import _batch_from_dense_to_ptg, Gnn, GnnConfig
+from benchmarl.utils import _read_yaml_config
+from tensordict import TensorDictBase
+from tensordict.utils import _unravel_key_to_tuple
+from torch import nn, Tensor
+from torchrl.modules import MLP
+
+YAML_PATH = importlib.resources.files("benchmarl_gaingain.conf") / "model" / "layers" / "radius_gnn.yaml"
+
+TOPOLOGIES = ("full", "empty")
+
+
+class EncodedConv(nn.Module):
+    """A node-wise MLP feature encoder, then one graph convolution ``conv_class``."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        edge_dim: Optional[int] = None,
+        *,
+        conv_class: Type[torch_geometric.nn.MessagePassing],
+        encoder_num_cells: Sequence[int],
+        encoder_activation_class: Type[nn.Module],
+        **conv_kwargs,
+    ):
+        super().__init__()
+        if encoder_num_cells:
+            self.encoder = MLP(
+                in_features=in_channels,
+                out_features=encoder_num_cells[-1],
+                num_cells=list(encoder_num_cells[:-1]),
+                activation_class=encoder_activation_class,
+                activate_last_layer=True,
+            )
+            in_channels = encoder_num_cells[-1]
+        else:
+            self.encoder = nn.Identity()
+        if edge_dim is not None:
+            conv_kwargs["edge_dim"] = edge_dim
+        self.conv = conv_class(in_channels=in_channels, out_channels=out_channels, **conv_kwargs)
+
+    def forward(self, x: Tensor, edge_index: Tensor, edge_attr: Optional[Tensor] = None) -> Tensor:
+        edges = {} if edge_attr is None else {"edge_attr": edge_attr}
+        return self.conv(self.encoder(x), edge_index, **edges)
+
+
+def _leaf(key) -> str:
+    return _unravel_key_to_tuple(key)[-1]
+
+
+class RadiusGnn(Gnn):
+    """BenchMARL's Gnn on its ``topology`` restricted to ``edge_radius`` (see module docstring).
+
+    Args (on top of Gnn's):
+        position_slice: [start, stop) of the agent's position in its input vector, used for the
+            graph when there is no ``position_key``.
+        encoder_num_cells: widths of the node-wise MLP before the convolution; empty = none.
+        encoder_activation_class: the encoder's activation, after every layer.
+    """
+
+    def __init__(
+        self,
+        position_slice: Optional[Sequence[int]],
+        encoder_num_cells: Sequence[int],
+        encoder_activation_class: Type[nn.Module],
+        gnn_class: Type[torch_geometric.nn.MessagePassing],
+        gnn_kwargs: Optional[dict],
+        **kwargs,
+    ):
+        self.position_slice = None if position_slice is None else slice(*position_slice)
+        self.conv_takes_edges = "edge_dim" in inspect.getfullargspec(gnn_class).args
+        encoded_conv = functools.partial(
+            EncodedConv,
+            conv_class=gnn_class,
+            encoder_num_cells=list(encoder_num_cells),
+            encoder_activation_class=encoder_activation_class,
+        )
+        # Gnn writes in_channels/out_channels into gnn_kwargs; a copy keeps the config's dict clean.
+        super().__init__(gnn_class=encoded_conv, gnn_kwargs=dict(gnn_kwargs or {}), **kwargs)
+
+    def _perform_checks(self):
+        super()._perform_checks()
+        leaves = [_leaf(key) for key in self.in_keys]
+        for name, key in (("position_key", self.position_key), ("velocity_key", self.velocity_key)):
+            if key is not None and key not in leaves:
+                raise ValueError(
+                    f"radius_gnn {name}={key!r} is not one of the model's inputs {self.in_keys}"
+                )
+        if (self.position_key is not None or self.velocity_key is not None) and not self.conv_takes_edges:
+            raise ValueError(
+                "radius_gnn: position_key/velocity_key give edge attributes, but gnn_class takes no "
+                "edge_dim; use one that does (e.g. torch_geometric.nn.conv.GATv2Conv)"
+            )
+        if self.position_slice is not None:
+            if self.position_key is not None:
+                raise ValueError(
+                    f"radius_gnn: position_key={self.position_key!r} and position_slice="
+                    f"[{self.position_slice.start}, {self.position_slice.stop}] both give the positions; set one"
+                )
+            if self.edge_radius is None:
+                raise ValueError("radius_gnn: position_slice is read only with a finite edge_radius")
+            size = self._node_input_size()
+            if self.position_slice.stop > size:
+                raise ValueError(
+                    f"radius_gnn position_slice=[{self.position_slice.start}, {self.position_slice.stop}] "
+                    f"reaches past the input vector of size {size} (inputs {self.in_keys})"
+                )
+        elif self.edge_radius is not None and self.position_key is None:
+            raise ValueError(
+                f"radius_gnn edge_radius={self.edge_radius} needs the agents' positions: set "
+                "position_key (dict observations) or position_slice (flat ones), or edge_radius=null"
+            )
+
+    def _node_input_size(self) -> int:
+        return sum(
+            spec.shape[-1]
+            for key, spec in self.input_spec.items(True, True)
+            if _leaf(key) not in (self.position_key, self.velocity_key)
+        )
+
+    def _forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        inputs = {_leaf(key): tensordict.get(key) for key in self.in_keys}
+        pos = inputs.pop(self.position_key) if self.position_key is not None else None
+        vel = inputs.pop(self.velocity_key) if self.velocity_key is not None else None
+        features = torch.cat(list(inputs.values()), dim=-1)
+        positions = pos if pos is not None else features[..., self.position_slice]
+        if pos is not None and not self.exclude_pos_from_node_features:
+            features = torch.cat([features, pos], dim=-1)
+        if vel is not None:
+            features = torch.cat([features, vel], dim=-1)
+        batch_size = features.shape[:-2]
+
+        graph = _batch_from_dense_to_ptg(
+            x=features, edge_index=self.edge_index, self_loops=self.self_loops, pos=pos, vel=vel
+        )
+        if self.edge_radius is not None:
+            self._keep_edges_within_radius(graph, positions)
+        conv_inputs = {"x": graph.x, "edge_index": graph.edge_index}
+        if graph.edge_attr is not None:
+            conv_inputs["edge_attr"] = graph.edge_attr
+
+        # [*batch, parameter sets, agents, features]
+        per_set = torch.stack(
+            [gnn(**conv_inputs).view(*batch_size, self.n_agents, self.output_features) for gnn in self.gnns],
+            dim=-3,
+        )
+        if self.centralised:
+            out = per_set.mean(dim=-2)  # mean pooling over the nodes, one output per parameter set
+            out = out.squeeze(-2) if self.share_params else out
+        elif self.share_params:
+            out = per_set.squeeze(-3)
+        else:  # agent i's own parameter set, read at its own node
+            out = per_set.diagonal(dim1=-3, dim2=-2).transpose(-1, -2)
+        tensordict.set(self.out_key, out)
+        return tensordict
+
+    def _keep_edges_within_radius(self, graph: torch_geometric.data.Batch, positions: Tensor):
+        n = self.n_agents
+        # The matrix-product form of cdist is inexact near the radius; the direct one is exact.
+        distance = torch.cdist(
+            positions.reshape(-1, n, positions.shape[-1]),
+            positions.reshape(-1, n, positions.shape[-1]),
+            compute_mode="donot_use_mm_for_euclid_dist",
+        )
+        # Node b * n + i is agent i of batch element b, so row b * n + i of [B * n, n] holds its distances.
+        within = (distance <= self.edge_radius).view(-1, n)
+        source, target = graph.edge_index
+        keep = within[source, target % n]
+        graph.edge_index = graph.edge_index[:, keep]
+        if graph.edge_attr is not None:
+            graph.edge_attr = graph.edge_attr[keep]
+
+
+@dataclass
+class RadiusGnnConfig(GnnConfig):
+    """Config of :class:`RadiusGnn`; defaults in ``conf/model/layers/radius_gnn.yaml``."""
+
+    edge_radius: Optional[float] = 1.0
+    position_slice: Optional[Sequence[int]] = None
+    encoder_num_cells: Sequence[int] = field(default_factory=lambda: [256, 256, 256])
+    encoder_activation_class: Type[nn.Module] = nn.Tanh
+
+    def __post_init__(self):
+        if self.topology not in TOPOLOGIES:
+            raise ValueError(
+                f"RadiusGnnConfig.topology={self.topology!r}: expected one of {TOPOLOGIES} (edges "
+                "within edge_radius are kept; 'from_pos' needs torch_cluster, use 'full')"
+            )
+        if self.edge_radius is not None and not self.edge_radius >= 0:
+            raise ValueError(
+                f"RadiusGnnConfig.edge_radius={self.edge_radius!r}: expected a distance >= 0 or "
+                "None (the topology unrestricted)"
+            )
+        if self.position_slice is not None:
+            bounds = list(self.position_slice)
+            if len(bounds) != 2 or not 0 <= bounds[0] < bounds[1]:
+                raise ValueError(
+                    f"RadiusGnnConfig.position_slice={self.position_slice!r}: expected [start, stop) "
+                    "with 0 <= start < stop"
+                )
+        cells = list(self.encoder_num_cells)
+        if any(not isinstance(c, int) or c <= 0 for c in cells):
+            raise ValueError(
+                f"RadiusGnnConfig.encoder_num_cells={self.encoder_num_cells!r}: expected a list of "
+                "positive ints (empty: no encoder)"
+            )
+
+    @staticmethod
+    def associated_class():
+        return RadiusGnn
+
+    @classmethod
+    def get_from_yaml(cls, path: Optional[str] = None) -> "RadiusGnnConfig":
+        """Loads the config from ``path``, by default this package's radius_gnn.yaml."""
+        return cls(**parse_model_config(_read_yaml_config(str(path or YAML_PATH))))

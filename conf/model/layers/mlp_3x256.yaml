@@ -1,0 +1,14 @@
+# The paper's MLP baseline: BenchMARL's mlp with hidden widths [256, 256, 256] and Tanh
+# (`model=layers/mlp_3x256`; BenchMARL's own layers/mlp has [256, 256]).
+name: mlp
+
+num_cells: [256, 256, 256]
+layer_class: torch.nn.Linear
+
+activation_class: torch.nn.Tanh
+activation_kwargs: null
+
+norm_class: null
+norm_kwargs: null
+
+num_feature_dims: 1
