@@ -1,0 +1,154 @@
+"""Paired binomial (sign) tests between exported pursuit-evasion policies.
+
+    python eval/paired_test.py                        # --all for every policies/<algorithm>/
+    python eval/paired_test.py --all policies/mappo   # the paper's 12 comparisons
+    python eval/paired_test.py --role pursuer --candidate A.pt --challenged B.pt --opponent C.pt
+
+A candidate (ours) and a challenged architecture play the same role against the same fixed
+opponent on E episodes with identical initial conditions. Per episode a pursuer wins with more
+cumulative catches, an evader with fewer; ties are left out. H0 "the candidate does not win
+more than it loses" is tested one-sided (scipy.stats.binomtest), with a Wilson interval on
+the win rate. ``--all`` writes paired_tests.csv, paired_tests.json and paired_tests.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from benchmarl_gaingain.evaluation import compare, role_groups  # noqa: E402
+from benchmarl_gaingain.policy_io import load_group_policy  # noqa: E402
+from benchmarl_gaingain.versions import package_versions  # noqa: E402
+
+CANDIDATE = "attention_gain"
+CHALLENGED = ("mlp", "radius_gnn")
+LABELS = {"attention_gain": "ours", "mlp": "MLP", "radius_gnn": "GNN", "gnn": "GNN"}
+
+
+def load_folder(folder: Path) -> dict:
+    """Every policy under ``folder/<architecture>/``, keyed by (architecture, role)."""
+    policies = {}
+    for architecture in (CANDIDATE, *CHALLENGED):
+        directory = folder / architecture
+        files = sorted(directory.glob("*.pt")) if directory.is_dir() else []
+        if not files:
+            raise FileNotFoundError(f"no policy files for architecture {architecture!r} in {directory}")
+        for path in files:
+            policy = load_group_policy(path)
+            roles = {group: role for role, group in role_groups(policy.task_name).items()}
+            policies[architecture, roles[policy.group]] = policy
+    tasks = {policy.task_name for policy in policies.values()}
+    if len(tasks) != 1:
+        raise ValueError(f"policies under {folder} come from different tasks: {sorted(tasks)}")
+    for key in itertools.product((CANDIDATE, *CHALLENGED), ("pursuer", "evader")):
+        if key not in policies:
+            raise FileNotFoundError(f"{folder / key[0]} has no {key[1]} policy")
+    return policies
+
+
+def run_all(folder: Path, episodes: int, seed: int, out: Path) -> pd.DataFrame:
+    policies = load_folder(folder)
+    rows = []
+    plan = list(itertools.product(("pursuer", "evader"), (CANDIDATE, *CHALLENGED), CHALLENGED))
+    for role, opponent_arch, challenged_arch in tqdm(plan, desc=f"paired tests {folder}"):
+        other = "evader" if role == "pursuer" else "pursuer"
+        candidate, challenged = policies[CANDIDATE, role], policies[challenged_arch, role]
+        opponent = policies[opponent_arch, other]
+        started = time.perf_counter()
+        comparison = compare(candidate, challenged, opponent, role, episodes=episodes, seed=seed)
+        rows.append(
+            {
+                **comparison.to_row(),
+                "seconds": time.perf_counter() - started,
+                "candidate_frames": candidate.frames,
+                "challenged_frames": challenged.frames,
+                "opponent_frames": opponent.frames,
+            }
+        )
+    table = pd.DataFrame(rows)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "paired_tests.csv", index=False)
+    (out / "paired_tests.json").write_text(
+        json.dumps(
+            {
+                "command": " ".join(["python", *sys.argv]),
+                "policies": str(folder),
+                "episodes": episodes,
+                "seed": seed,
+                "rejected": int(table["rejected"].sum()),
+                "comparisons": len(table),
+                "versions": package_versions(),
+            },
+            indent=2,
+        )
+    )
+    plot(table, out / "paired_tests.png", title=f"{folder.name}: ours vs challenged ({episodes} paired episodes)")
+    return table
+
+
+def plot(table: pd.DataFrame, path: Path, title: str) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, role in zip(axes, ("pursuer", "evader")):
+        part = table[table["role"] == role].reset_index(drop=True)
+        labels = [f"vs {LABELS.get(c, c)}\nopp. {LABELS.get(o, o)}" for c, o in zip(part["challenged"], part["opponent"])]
+        rate = part["win_rate"]
+        errors = [(rate - part["ci_low"]).clip(lower=0), (part["ci_high"] - rate).clip(lower=0)]
+        ax.bar(range(len(part)), rate, yerr=errors, capsize=4, color="tab:blue")
+        for x, (r, high, rejected) in enumerate(zip(rate, part["ci_high"], part["rejected"])):
+            if rejected:
+                ax.text(x, high + 0.02, "*", ha="center", fontsize=16)
+        ax.axhline(0.5, color="grey", linestyle="--", linewidth=1)
+        ax.set_xticks(range(len(part)), labels, fontsize=8)
+        ax.set_ylim(0, 1.1)
+        ax.set_title(f"ours as {role}")
+    axes[0].set_ylabel("win rate of ours (95% Wilson CI); * p < 0.05")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--all", type=Path, nargs="*", help="policy folders policies/<algorithm>")
+    parser.add_argument("--role", choices=("pursuer", "evader"))
+    parser.add_argument("--candidate", type=Path)
+    parser.add_argument("--challenged", type=Path)
+    parser.add_argument("--opponent", type=Path)
+    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("results/simple_tag"))
+    args = parser.parse_args()
+
+    single = (args.role, args.candidate, args.challenged, args.opponent)
+    if any(single):
+        if not all(single):
+            parser.error("a single comparison needs --role, --candidate, --challenged and --opponent")
+        candidate = load_group_policy(args.candidate)
+        challenged = load_group_policy(args.challenged, expected_task=candidate.task_name)
+        opponent = load_group_policy(args.opponent, expected_task=candidate.task_name)
+        row = compare(candidate, challenged, opponent, args.role, args.episodes, args.seed).to_row()
+        print(json.dumps(row, indent=2))
+        return
+    folders = args.all or sorted(p for p in Path("policies").iterdir() if p.is_dir() and (p / CANDIDATE).is_dir())
+    if not folders:
+        parser.error("no policy folders: pass --all policies/<algorithm> (each with attention_gain/, mlp/, radius_gnn/)")
+    for folder in folders:
+        table = run_all(folder, args.episodes, args.seed, args.out / folder.name)
+        print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "ci_low", "ci_high", "p_value", "rejected"]].to_string(index=False))
+        print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected")
+
+
+if __name__ == "__main__":
+    main()
