@@ -6,18 +6,24 @@ import error propagates: a half-registered plugin would surface later as a confu
 "unknown model" error instead of the real cause.
 """
 
+from benchmarl.environments import task_config_registry
 from benchmarl.models import model_config_registry
 
 from benchmarl_gaingain.models.attention_gain import AttentionGainConfig
+from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
+from benchmarl_gaingain.tasks.registry import TASKS as STRUCTURED_TASKS
+from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Task
 
-MODEL_CONFIGS = {"attention_gain": AttentionGainConfig}
+MODEL_CONFIGS = {"attention_gain": AttentionGainConfig, "radius_gnn": RadiusGnnConfig}
+TASKS = {**STRUCTURED_TASKS, "gaingain/simple_tag_3v3": SimpleTag3v3Task.SIMPLE_TAG_3V3}
 
 
 def register() -> None:
-    for name, config_class in MODEL_CONFIGS.items():
-        registered = model_config_registry.setdefault(name, config_class)
-        if registered is not config_class:
-            raise RuntimeError(
-                f"BenchMARL model name {name!r} is already registered to {registered!r}; "
-                f"benchmarl-gaingain expected to register {config_class!r} under it"
-            )
+    for registry, entries in ((model_config_registry, MODEL_CONFIGS), (task_config_registry, TASKS)):
+        for name, entry in entries.items():
+            registered = registry.setdefault(name, entry)
+            if registered is not entry:
+                raise RuntimeError(
+                    f"BenchMARL name {name!r} is already registered to {registered!r}; "
+                    f"benchmarl-gaingain expected to register {entry!r} under it"
+                )

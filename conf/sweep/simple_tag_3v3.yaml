@@ -1,0 +1,30 @@
+# @package _global_
+# The paper's 3v3 Simple Tag training sweep: {MAPPO, MADDPG} x {ours, MLP, GNN}, both teams
+# trained at once with BenchMARL's default hyperparameters.
+#
+#   python -m benchmarl.run +sweep=simple_tag_3v3                       # one run after another
+#   python -m benchmarl.run +sweep=simple_tag_3v3 hydra/launcher=joblib # spread over local cores
+#   python -m benchmarl.run +sweep=simple_tag_3v3 hydra/launcher=submitit_slurm  # a cluster
+#
+# The paper trains 3e6 frames per run (the default here); pass experiment.max_n_frames=... for
+# a smaller budget, and experiment.restore_file=<checkpoint> to resume a run.
+defaults:
+  - override /task: gaingain/simple_tag_3v3
+
+hydra:
+  mode: MULTIRUN
+  sweep:
+    dir: multirun/simple_tag_3v3/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra:runtime.choices.algorithm}_${hydra:runtime.choices.model}
+  sweeper:
+    params:
+      algorithm: mappo,maddpg
+      model: attention_gain,layers/mlp_3x256,layers/radius_gnn
+
+experiment:
+  max_n_frames: 3_000_000
+  checkpoint_interval: 60_000
+  checkpoint_at_end: true
+  evaluation_interval: 60_000
+  render: false
+  loggers: [csv]

@@ -1,0 +1,64 @@
+"""`python eval/paired_test.py`: the 12 comparisons of a policy folder, on the 3v3 game."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from benchmarl.algorithms import MappoConfig
+from benchmarl.environments import task_config_registry
+from benchmarl.experiment import Experiment
+from benchmarl.models import MlpConfig
+
+from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
+from benchmarl_gaingain.policy_io import export_group_policies
+from test_plugin import tiny_experiment_config
+
+SCRIPT = Path(__file__).resolve().parents[1] / "eval" / "paired_test.py"
+
+
+def load_script():
+    spec = importlib.util.spec_from_file_location("paired_test", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def policy_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("policies")
+    for name, model in (("attention_gain", AttentionGainConfig), ("mlp", MlpConfig), ("radius_gnn", RadiusGnnConfig)):
+        task = task_config_registry["gaingain/simple_tag_3v3"].get_from_yaml()
+        task.config["max_steps"] = 15
+        experiment = Experiment(
+            task=task,
+            algorithm_config=MappoConfig.get_from_yaml(),
+            model_config=model.get_from_yaml(),
+            critic_model_config=MlpConfig.get_from_yaml(),
+            seed=0,
+            config=tiny_experiment_config(tmp_path_factory.mktemp(name)),
+        )
+        experiment.run()
+        export_group_policies(experiment, root / "mappo" / name)
+    return root / "mappo"
+
+
+def test_all_comparisons_write_table_json_and_figure(policy_folder, tmp_path):
+    paired_test = load_script()
+    table = paired_test.run_all(policy_folder, episodes=6, seed=0, out=tmp_path)
+    assert len(table) == 12
+    assert set(table["role"]) == {"pursuer", "evader"} and set(table["challenged"]) == {"mlp", "radius_gnn"}
+    assert ((table["wins"] + table["losses"] + table["ties"]) == 6).all()
+    saved = pd.read_csv(tmp_path / "paired_tests.csv")
+    assert len(saved) == 12 and (tmp_path / "paired_tests.png").stat().st_size > 0
+    summary = json.loads((tmp_path / "paired_tests.json").read_text())
+    assert summary["comparisons"] == 12 and summary["episodes"] == 6 and "versions" in summary
+
+
+def test_missing_architecture_is_named(policy_folder, tmp_path):
+    paired_test = load_script()
+    (tmp_path / "attention_gain").mkdir()
+    with pytest.raises(FileNotFoundError, match="architecture 'attention_gain'"):
+        paired_test.load_folder(tmp_path)
