@@ -5,11 +5,11 @@ Tanh feature encoders).
 BenchMARL's ``topology=from_pos`` builds the radius graph with ``torch_geometric``'s
 ``radius_graph``, which needs pyg-lib or torch_cluster. Here the graph is BenchMARL's ``topology``
 (``full`` or ``empty``, with ``self_loops``) with every edge between agents farther apart than
-``edge_radius`` removed, distances from ``torch.cdist``; ``edge_radius: null`` keeps the topology
-as it is. As in BenchMARL, the nodes are the agents of the model's group, the node features are
-the inputs (the observation), edge attributes ([relative position, distance], [relative velocity])
-come from a ``position_key`` / ``velocity_key`` of dict observations, and a centralised model
-mean-pools the nodes.
+``edge_radius`` cut (distances from ``torch.cdist``, an agent at exactly ``edge_radius`` linked);
+``edge_radius: null`` keeps the topology as it is. As in BenchMARL, the nodes are the agents of
+the model's group, the node features are the inputs (the observation), edge attributes
+([relative position, distance], [relative velocity]) come from a ``position_key`` /
+``velocity_key`` of dict observations, and a centralised model mean-pools the nodes.
 
 Positions come from ``position_key`` or, for flat observations, from ``position_slice``: the
 [start, stop) indices of the agent's absolute position in its input vector (the inputs
@@ -31,6 +31,7 @@ from __future__ import annotations
 import functools
 import importlib.resources
 import inspect
+import math
 from dataclasses import dataclass, field
 from typing import Optional, Sequence, Type
 
@@ -131,24 +132,11 @@ class RadiusGnn(Gnn):
                 "radius_gnn: position_key/velocity_key give edge attributes, but gnn_class takes no "
                 "edge_dim; use one that does (e.g. torch_geometric.nn.conv.GATv2Conv)"
             )
-        if self.position_slice is not None:
-            if self.position_key is not None:
-                raise ValueError(
-                    f"radius_gnn: position_key={self.position_key!r} and position_slice="
-                    f"[{self.position_slice.start}, {self.position_slice.stop}] both give the positions; set one"
-                )
-            if self.edge_radius is None:
-                raise ValueError("radius_gnn: position_slice is read only with a finite edge_radius")
-            size = self._node_input_size()
-            if self.position_slice.stop > size:
-                raise ValueError(
-                    f"radius_gnn position_slice=[{self.position_slice.start}, {self.position_slice.stop}] "
-                    f"reaches past the input vector of size {size} (inputs {self.in_keys})"
-                )
-        elif self.edge_radius is not None and self.position_key is None:
+        size = self._node_input_size()
+        if self.position_slice is not None and self.position_slice.stop > size:
             raise ValueError(
-                f"radius_gnn edge_radius={self.edge_radius} needs the agents' positions: set "
-                "position_key (dict observations) or position_slice (flat ones), or edge_radius=null"
+                f"radius_gnn position_slice=[{self.position_slice.start}, {self.position_slice.stop}] "
+                f"reaches past the input vector of size {size} (inputs {self.in_keys})"
             )
 
     def _node_input_size(self) -> int:
@@ -159,29 +147,18 @@ class RadiusGnn(Gnn):
         )
 
     def _forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        inputs = {_leaf(key): tensordict.get(key) for key in self.in_keys}
-        pos = inputs.pop(self.position_key) if self.position_key is not None else None
-        vel = inputs.pop(self.velocity_key) if self.velocity_key is not None else None
-        features = torch.cat(list(inputs.values()), dim=-1)
-        positions = pos if pos is not None else features[..., self.position_slice]
-        if pos is not None and not self.exclude_pos_from_node_features:
-            features = torch.cat([features, pos], dim=-1)
-        if vel is not None:
-            features = torch.cat([features, vel], dim=-1)
-        batch_size = features.shape[:-2]
-
-        graph = _batch_from_dense_to_ptg(
-            x=features, edge_index=self.edge_index, self_loops=self.self_loops, pos=pos, vel=vel
-        )
-        if self.edge_radius is not None:
-            self._keep_edges_within_radius(graph, positions)
+        graph = self.graph(tensordict)
+        batch_size = tensordict.get(self.in_keys[0]).shape[:-2]
+        n_nodes = math.prod(batch_size) * self.n_agents  # the agents, not the sink node
         conv_inputs = {"x": graph.x, "edge_index": graph.edge_index}
         if graph.edge_attr is not None:
             conv_inputs["edge_attr"] = graph.edge_attr
-
         # [*batch, parameter sets, agents, features]
         per_set = torch.stack(
-            [gnn(**conv_inputs).view(*batch_size, self.n_agents, self.output_features) for gnn in self.gnns],
+            [
+                gnn(**conv_inputs)[:n_nodes].view(*batch_size, self.n_agents, self.output_features)
+                for gnn in self.gnns
+            ],
             dim=-3,
         )
         if self.centralised:
@@ -194,9 +171,30 @@ class RadiusGnn(Gnn):
         tensordict.set(self.out_key, out)
         return tensordict
 
-    def _keep_edges_within_radius(self, graph: torch_geometric.data.Batch, positions: Tensor):
+    def graph(self, tensordict: TensorDictBase) -> torch_geometric.data.Batch:
+        """The batched graph of the group's agents: node b * n_agents + i is agent i of batch
+        element b; an edge (source, target) carries a message from source to target. With an
+        edge_radius, one more node, the last, receives the edges beyond it."""
+        inputs = {_leaf(key): tensordict.get(key) for key in self.in_keys}
+        pos = inputs.pop(self.position_key) if self.position_key is not None else None
+        vel = inputs.pop(self.velocity_key) if self.velocity_key is not None else None
+        features = torch.cat(list(inputs.values()), dim=-1)
+        positions = pos if pos is not None else features[..., self.position_slice]
+        if pos is not None and not self.exclude_pos_from_node_features:
+            features = torch.cat([features, pos], dim=-1)
+        if vel is not None:
+            features = torch.cat([features, vel], dim=-1)
+        graph = _batch_from_dense_to_ptg(
+            x=features, edge_index=self.edge_index, self_loops=self.self_loops, pos=pos, vel=vel
+        )
+        if self.edge_radius is not None:
+            self._detach_edges_beyond_radius(graph, positions)
+        return graph
+
+    def _detach_edges_beyond_radius(self, graph: torch_geometric.data.Batch, positions: Tensor):
         n = self.n_agents
-        # The matrix-product form of cdist is inexact near the radius; the direct one is exact.
+        # cdist's matrix-product form (used from 25 agents on) loses precision for close points;
+        # the direct form keeps edges at the radius decided like the scenario's vector norms.
         distance = torch.cdist(
             positions.reshape(-1, n, positions.shape[-1]),
             positions.reshape(-1, n, positions.shape[-1]),
@@ -205,10 +203,12 @@ class RadiusGnn(Gnn):
         # Node b * n + i is agent i of batch element b, so row b * n + i of [B * n, n] holds its distances.
         within = (distance <= self.edge_radius).view(-1, n)
         source, target = graph.edge_index
-        keep = within[source, target % n]
-        graph.edge_index = graph.edge_index[:, keep]
-        if graph.edge_attr is not None:
-            graph.edge_attr = graph.edge_attr[keep]
+        # Dropping the edges would give data-dependent shapes, which torch.vmap (torchrl's GAE
+        # runs the critic under it) rejects; they are rewired to a sink node appended after the
+        # agents instead, whose output is discarded, so no agent receives their messages.
+        sink = graph.x.shape[0]
+        graph.edge_index = torch.stack([source, torch.where(within[source, target % n], target, sink)])
+        graph.x = torch.cat([graph.x, graph.x.new_zeros(1, graph.x.shape[-1])])
 
 
 @dataclass
@@ -238,8 +238,21 @@ class RadiusGnnConfig(GnnConfig):
                     f"RadiusGnnConfig.position_slice={self.position_slice!r}: expected [start, stop) "
                     "with 0 <= start < stop"
                 )
-        cells = list(self.encoder_num_cells)
-        if any(not isinstance(c, int) or c <= 0 for c in cells):
+            if self.position_key is not None:
+                raise ValueError(
+                    f"RadiusGnnConfig: position_key={self.position_key!r} and position_slice={bounds} "
+                    "both give the positions; set one"
+                )
+            if self.edge_radius is None:
+                raise ValueError(
+                    f"RadiusGnnConfig.position_slice={bounds} is read only with a finite edge_radius"
+                )
+        elif self.edge_radius is not None and self.position_key is None:
+            raise ValueError(
+                f"RadiusGnnConfig.edge_radius={self.edge_radius} needs the agents' positions: set "
+                "position_key (dict observations) or position_slice (flat ones), or edge_radius=None"
+            )
+        if any(not isinstance(c, int) or c <= 0 for c in self.encoder_num_cells):
             raise ValueError(
                 f"RadiusGnnConfig.encoder_num_cells={self.encoder_num_cells!r}: expected a list of "
                 "positive ints (empty: no encoder)"

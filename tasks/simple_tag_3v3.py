@@ -1,0 +1,183 @@
+"""The 3 v 3 pursuit-evasion game of the paper's Section ``subsec:marl_results`` as a VMAS scenario,
+and its BenchMARL task ``task=gaingain/simple_tag_3v3``.
+
+The game is VMAS's ``simple_tag`` (subclassed, not copied: physics, spawning, agent bodies and
+rewards are VMAS's) with these changes:
+
+- 3 pursuers (VMAS adversaries) named ``pursuer_0..2`` and 3 evaders (VMAS good agents) named
+  ``evader_0..2``, so BenchMARL forms the groups ``pursuer`` and ``evader``. World order, the
+  order of "other agents" below, is pursuers first, then evaders.
+- 2 circular obstacles (VMAS landmarks) of radius ``obstacle_radius`` = 0.2 m, centres drawn
+  uniformly in [-(bound - 0.1), bound - 0.1]^2 by simple_tag's reset; the arena is
+  [-bound, bound]^2 = 2 x 2 m (VMAS clamps positions to it). Episodes last ``max_steps`` = 100
+  steps (a VMAS time-out).
+- Catch radius. simple_tag counts a catch with ``is_collision``: distance < pursuer radius +
+  evader radius = 0.075 + 0.05 = 0.125 m, strictly, from the body sizes. Here ``is_collision``
+  is overridden to distance <= ``catch_radius`` (0.125 m), the paper's Iverson bracket
+  [min_j ||q^l - q^p|| <= 0.125]; the bodies (hence physical contact) are unchanged. Everything
+  that reads catches goes through it, so VMAS's catch rewards keep their meaning: +10 to a
+  pursuer per evader it catches (summed over the pursuer team with
+  ``adversaries_share_rew``), -10 to an evader per pursuer catching it, and
+  ``respawn_at_catch`` respawns at this radius too. The distance shaping of the paper (evaders
+  + 0.1 x the sum of distances to pursuers, pursuers - 0.1 x the distance to the nearest
+  evader) is simple_tag's ``shape_agent_rew`` / ``shape_adversary_rew``, on in the yaml.
+
+Observation of every agent (pursuer or evader), one flat vector of size
+4 + 2 O + 5 (P + E - 1) = 33 for O = 2 obstacles, P = E = 3:
+
+    index        entry
+    [0:2]        own velocity (absolute)
+    [2:4]        own position (absolute, the arena centre is 0)
+    [4:4+2O]     each obstacle's centre minus own position, obstacle by obstacle
+    then, for each OTHER agent in world order (pursuers first, then evaders; the agent itself
+    skipped), 5 entries:
+    [+0:+2]      its position minus own position
+    [+2:+4]      its velocity (absolute) if it is an evader, 0 0 if it is a pursuer
+    [+4]         visibility flag: 1.0 iff ||relative position|| <= observation_radius (1 m)
+
+Entries of an agent farther than ``observation_radius`` are all zero, flag included, so every
+architecture gets the same local information. Obstacles are always observed. For pursuer_0 the
+other-agent blocks are pursuer_1, pursuer_2, evader_0, evader_1, evader_2 (starting at indices 8,
+13, 18, 23, 28); for evader_0 they are pursuer_0, pursuer_1, pursuer_2, evader_1, evader_2.
+
+``info`` of every agent: ``pos``, its absolute position, so an evaluation can count catches
+(distances between BenchMARL's ``(pursuer, "info", "pos")`` and ``(evader, "info", "pos")``)
+from a rollout without re-simulating.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.resources
+from typing import Callable, Dict, Optional
+
+import torch
+from benchmarl.environments import Task, VmasClass
+from benchmarl.utils import DEVICE_TYPING
+from torch import Tensor
+from torchrl.envs import EnvBase
+from torchrl.envs.libs.vmas import VmasEnv
+from vmas.scenarios.mpe.simple_tag import Scenario as SimpleTagScenario
+from vmas.simulator.core import Agent, Landmark, Sphere
+from vmas.simulator.utils import Color
+
+CONF = importlib.resources.files("benchmarl_gaingain.conf") / "task" / "gaingain"
+
+# simple_tag options that would change the observation; this scenario's layout is fixed.
+_OBSERVATION_OPTIONS = ("observe_same_team", "observe_pos", "observe_vel")
+
+
+class SimpleTag3v3Scenario(SimpleTagScenario):
+    def make_world(
+        self,
+        batch_dim: int,
+        device: torch.device,
+        num_pursuers: int = 3,
+        num_evaders: int = 3,
+        num_obstacles: int = 2,
+        obstacle_radius: float = 0.2,
+        observation_radius: float = 1.0,
+        catch_radius: float = 0.125,
+        **kwargs,
+    ):
+        fixed = sorted(set(kwargs) & set(_OBSERVATION_OPTIONS))
+        if fixed:
+            raise ValueError(
+                f"simple_tag_3v3 has a fixed observation (see its module docstring); "
+                f"options {fixed} are not supported"
+            )
+        if min(catch_radius, observation_radius, obstacle_radius) <= 0:
+            raise ValueError(
+                f"simple_tag_3v3 radii must be > 0; got catch_radius={catch_radius}, "
+                f"observation_radius={observation_radius}, obstacle_radius={obstacle_radius}"
+            )
+        self.observation_radius = observation_radius
+        self.catch_radius = catch_radius
+        # simple_tag's own landmarks have a fixed radius; the obstacles are added below instead.
+        world = super().make_world(
+            batch_dim,
+            device,
+            num_adversaries=num_pursuers,
+            num_good_agents=num_evaders,
+            num_landmarks=0,
+            **kwargs,
+        )
+        # VMAS has no public setter for names; they are only read after make_world, when the
+        # environment builds its per-agent dicts and torchrl its groups ("<group>_<index>").
+        for team, adversary in (("pursuer", True), ("evader", False)):
+            members = [agent for agent in world.agents if agent.adversary == adversary]
+            for index, agent in enumerate(members):
+                agent._name = f"{team}_{index}"
+        for index in range(num_obstacles):
+            world.add_landmark(
+                Landmark(
+                    name=f"obstacle_{index}",
+                    collide=True,
+                    shape=Sphere(radius=obstacle_radius),
+                    color=Color.BLACK,
+                )
+            )
+        return world
+
+    def is_collision(self, agent1: Agent, agent2: Agent) -> Tensor:
+        """A catch: distance <= catch_radius (simple_tag: < the sum of the body radii)."""
+        distance = torch.linalg.vector_norm(agent1.state.pos - agent2.state.pos, dim=-1)
+        return distance <= self.catch_radius
+
+    def observation(self, agent: Agent) -> Tensor:
+        others = [other for other in self.world.agents if other is not agent]
+        relative = torch.stack([other.state.pos for other in others], dim=-2) - agent.state.pos.unsqueeze(-2)
+        # Only evaders' velocities are observed (paper: "velocities of their neighbouring evaders").
+        velocity = torch.stack(
+            [torch.zeros_like(other.state.vel) if other.adversary else other.state.vel for other in others],
+            dim=-2,
+        )
+        visible = torch.linalg.vector_norm(relative, dim=-1, keepdim=True) <= self.observation_radius
+        block = torch.cat([relative, velocity, torch.ones_like(relative[..., :1])], dim=-1)
+        seen = torch.where(visible, block, 0.0)
+        obstacles = [obstacle.state.pos - agent.state.pos for obstacle in self.world.landmarks]
+        return torch.cat([agent.state.vel, agent.state.pos, *obstacles, seen.flatten(-2)], dim=-1)
+
+    def info(self, agent: Agent) -> Dict[str, Tensor]:
+        return {"pos": agent.state.pos}
+
+
+class SimpleTag3v3Class(VmasClass):
+    """VmasClass with this package's scenario object in place of a VMAS scenario name;
+    the yaml's ``max_steps`` stays VMAS's time-out, the rest are scenario options."""
+
+    def get_env_fun(
+        self,
+        num_envs: int,
+        continuous_actions: bool,
+        seed: Optional[int],
+        device: DEVICE_TYPING,
+    ) -> Callable[[], EnvBase]:
+        config = copy.deepcopy(self.config)
+        return lambda: VmasEnv(
+            scenario=SimpleTag3v3Scenario(),
+            num_envs=num_envs,
+            continuous_actions=continuous_actions,
+            seed=seed,
+            device=device,
+            categorical_actions=True,
+            clamp_actions=True,
+            **config,
+        )
+
+    @staticmethod
+    def env_name() -> str:
+        return "gaingain"
+
+
+class SimpleTag3v3Task(Task):
+    """``gaingain/simple_tag_3v3``; config in ``conf/task/gaingain/simple_tag_3v3.yaml``."""
+
+    SIMPLE_TAG_3V3 = None
+
+    @staticmethod
+    def associated_class():
+        return SimpleTag3v3Class
+
+    def get_from_yaml(self, path: Optional[str] = None) -> SimpleTag3v3Class:
+        return super().get_from_yaml(str(path or CONF / f"{self.name.lower()}.yaml"))
