@@ -1,0 +1,426 @@
+"""The navigation experiments of the paper's Section ``subsec:ilqr_results``.
+
+    python -m benchmarl_gaingain.experiments.navigation compare [--quick]
+    python -m benchmarl_gaingain.experiments.navigation scalability [--quick]
+
+``compare`` (Figs. dp_ilqr_example and dp_ilqr_animation): trains attention_gain with MAPPO
+(BenchMARL's Experiment API; MLP critic of the global state, one value per robot)
+on random instances of the 7-robot game of ``tasks/unicycle_navigation.py``. Before training and
+after every iteration, the deterministic policy plays a fixed set of evaluation instances (one
+batched env). DP-iLQR solves the same instances with a budget of t iLQR iterations per
+sub-problem, t = 1, 2, ...: its cost after t solver iterations. Writes comparison.csv,
+comparison.png, trajectories.png and comparison.json, and saves the policy (state_dict with the
+model, critic, algorithm and task configs, through ``policy_io.export_group_policies``) as
+policies/navigation/robots.pt.
+
+``scalability`` (Fig. scalability, Table scalability): the saved 7-robot policy, unchanged, on 4,
+7, 8, 10 and 15 robots, 20 random instances each. Writes scalability.csv, scalability.png and
+scalability.json and prints the table next to the paper's numbers.
+
+Both methods are scored by the same code on the same instances: a plan (its controls) is rolled
+out by ``NavigationProblem.rollout`` and costed by ``NavigationProblem.agent_costs`` (the env's
+reward is minus that cost over K L^2; the tests check it). The normalised cost of an instance is
+mean_i J_i / L^2 with L the arena side: quadratic costs grow with squared distances, and the
+arena grows with N at constant density (L = 2 ceil(sqrt N) m), so the normalised cost of a good
+policy stays of the same order for every N. Evaluation instances have seeds from 1_000_000 on,
+disjoint from the training pool (seeds below the task's random_pool_size).
+
+``--quick`` is a small setting (under 3 minutes on 2 cores, for CI) that writes under
+results/navigation/quick/ and policies/navigation/quick/, never over the full results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, replace
+from functools import cached_property
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+import torch
+from benchmarl.algorithms import MappoConfig
+from benchmarl.experiment import Callback, Experiment, ExperimentConfig
+from benchmarl.models import MlpConfig
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm import tqdm
+
+from benchmarl_gaingain.baselines.dp_ilqr import (
+    DTYPE,
+    ILQRSettings,
+    NavigationProblem,
+    dp_ilqr,
+    random_instance,
+    trajectory_metrics,
+)
+from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
+from benchmarl_gaingain.tasks.unicycle_navigation import (
+    GROUP,
+    TASK_NAME,
+    UnicycleNavigationClass,
+    UnicycleNavigationTask,
+    nearest_distances,
+)
+from benchmarl_gaingain.versions import package_versions
+
+TRAINING_AGENTS = 7
+EVALUATION_SEED_OFFSET = 1_000_000
+RESULTS = Path("results/navigation")
+POLICIES = Path("policies/navigation")
+# Table scalability of the paper: normalised cost, mean and std over 20 instances.
+PAPER_SCALABILITY = {4: (277, 116), 7: (241, 103), 8: (308, 134), 10: (248, 84), 15: (290, 73)}
+
+
+@dataclass(frozen=True)
+class Settings:
+    iterations: int = 100  # the paper's 100 training iterations
+    envs: int = 60  # frames per iteration = envs * K: every env plays one whole game
+    epochs: int = 5  # PPO passes over each iteration's frames
+    minibatch_size: int = 1000
+    lr: float = 1e-3  # the paper's eta
+    # Initial std of the actions before the tanh squashing (BenchMARL's default is 1.0): on 2-robot
+    # games, 1.0 gave no improvement in 30k frames, 0.3 a third of the initial cost in 54k frames.
+    exploration_scale: float = 0.3
+    evaluation_instances: int = 20
+    ilqr_budgets: tuple[int, ...] = (*range(1, 11), ILQRSettings.max_iterations)
+    scalability_agents: tuple[int, ...] = (4, 7, 8, 10, 15)
+    scalability_instances: int = 20
+    seed: int = 0
+
+
+FULL = Settings()
+QUICK = Settings(
+    iterations=8,
+    envs=20,
+    epochs=3,
+    minibatch_size=1000,
+    evaluation_instances=4,
+    ilqr_budgets=(1, 2, 3),
+    scalability_instances=3,
+)
+
+
+def evaluation_seeds(count: int) -> list[int]:
+    return list(range(EVALUATION_SEED_OFFSET, EVALUATION_SEED_OFFSET + count))
+
+
+def navigation_task(config: dict, n_agents: int, instance_seeds: Sequence[int]) -> UnicycleNavigationClass:
+    """The task with ``config`` (a task config dict) for ``n_agents`` robots on these fixed instances."""
+    return UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_task(
+        {**config, "n_agents": n_agents, "instance_seeds": list(instance_seeds)}
+    )
+
+
+@dataclass
+class Plan:
+    """Controls us [K, N, 2] on one instance, with the instance and its arena side."""
+
+    problem: NavigationProblem
+    side: float
+    us: torch.Tensor
+
+    @cached_property
+    def xs(self) -> torch.Tensor:  # [K + 1, N, 4]
+        return self.problem.rollout(self.us)
+
+
+def instance_plans(task: UnicycleNavigationClass, controls: Sequence[torch.Tensor]) -> list[Plan]:
+    """Plans on the task's fixed instances, in env order."""
+    n_agents, horizon = task.config["n_agents"], task.config["max_steps"]
+    return [
+        Plan(*random_instance(n_agents, seed, horizon=horizon), us)
+        for seed, us in zip(task.config["instance_seeds"], controls)
+    ]
+
+
+def scores(plans: Sequence[Plan]) -> dict[str, float]:
+    """Normalised cost, collision-constraint violations and goal reaching over instances."""
+    costs = np.array([p.problem.agent_costs(p.xs, p.us).mean().item() / p.side**2 for p in plans])
+    metrics = [trajectory_metrics(p.problem, p.xs) for p in plans]
+    violations = np.array([m.violations for m in metrics])
+    return {
+        "normalized_cost_mean": costs.mean(),
+        "normalized_cost_std": costs.std(),
+        "violations_mean": violations.mean(),
+        "violations_std": violations.std(),
+        "goal_reached_rate": np.mean([m.goal_reached.double().mean().item() for m in metrics]),
+        "min_distance": min(m.min_distance for m in metrics),
+    }
+
+
+def policy_actions(policy: TensorDictModuleBase, task: UnicycleNavigationClass) -> torch.Tensor:
+    """Deterministic controls [I, K, N, 2] of ``policy`` on the task's I fixed instances, one batched env."""
+    env = task.get_env_fun(
+        num_envs=len(task.config["instance_seeds"]), continuous_actions=True, seed=0, device="cpu"
+    )()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(max_steps=task.config["max_steps"], policy=policy)
+    env.close()
+    return rollout[GROUP, "action"].to(DTYPE)
+
+
+class IterationEvaluator(Callback):
+    """Scores the deterministic policy on the evaluation instances before training and after
+    every training iteration (on_train_end runs once per group, and there is one group)."""
+
+    def __init__(self, task: UnicycleNavigationClass, frames_per_iteration: int):
+        super().__init__()
+        self.task = task
+        self.frames_per_iteration = frames_per_iteration
+        self.rows: list[dict] = []
+        self.plans: list[Plan] = []
+
+    def on_setup(self):
+        self._evaluate()
+
+    def on_train_end(self, training_td, group: str):
+        self._evaluate()
+
+    def _evaluate(self):
+        self.plans = instance_plans(self.task, policy_actions(self.experiment.policy, self.task))
+        iteration = len(self.rows)
+        self.rows.append(
+            {
+                "method": "attention_gain",
+                "iteration": iteration,
+                "frames": iteration * self.frames_per_iteration,
+                **scores(self.plans),
+            }
+        )
+
+
+def experiment_config(settings: Settings, folder: str, horizon: int) -> ExperimentConfig:
+    config = ExperimentConfig.get_from_yaml()
+    config.max_n_iters = settings.iterations
+    config.max_n_frames = None
+    config.on_policy_n_envs_per_worker = settings.envs
+    config.on_policy_collected_frames_per_batch = settings.envs * horizon
+    config.on_policy_n_minibatch_iters = settings.epochs
+    config.on_policy_minibatch_size = settings.minibatch_size
+    config.lr = settings.lr
+    # IterationEvaluator scores fixed instances instead of BenchMARL's random test episodes.
+    config.evaluation = False
+    config.loggers = []
+    config.create_json = False
+    config.checkpoint_at_end = False
+    config.save_folder = folder
+    return config
+
+
+def solve_dp_ilqr(problems: Sequence[tuple[NavigationProblem, float]], budgets: Sequence[int]):
+    """DP-iLQR with each iteration budget on every instance: result rows, and the plans of the largest budget."""
+    rows = []
+    with tqdm(total=len(budgets) * len(problems), desc="DP-iLQR") as progress:
+        for budget in sorted(budgets):
+            plans, seconds = [], 0.0
+            for problem, side in problems:
+                result = dp_ilqr(problem, settings=ILQRSettings(max_iterations=budget))
+                plans.append(Plan(problem, side, result.us))
+                seconds += result.seconds
+                progress.update()
+            rows.append(
+                {"method": "dp_ilqr", "iteration": budget, "seconds": seconds / len(problems), **scores(plans)}
+            )
+    return rows, plans
+
+
+def _draw_paths(ax, plan: Plan, title: str) -> None:
+    xs, goals, d_prox = plan.xs.numpy(), plan.problem.goals.numpy(), plan.problem.d_prox
+    for i in range(xs.shape[1]):
+        (line,) = ax.plot(xs[:, i, 0], xs[:, i, 1], lw=1.5)
+        ax.plot(*xs[0, i, :2], "o", ms=3, color=line.get_color())
+        ax.add_patch(Circle(xs[-1, i, :2], 0.5 * d_prox, color="grey", alpha=0.5))
+    ax.plot(goals[:, 0], goals[:, 1], "x", color="red", ms=7, mew=2)
+    half = 0.5 * plan.side + d_prox
+    ax.set(xlim=(-half, half), ylim=(-half, half), aspect="equal", title=title, xlabel="x [m]", ylabel="y [m]")
+
+
+def plot_trajectories(panels: Sequence[tuple[str, Plan]], path: Path) -> None:
+    """Per method (row): paths with goals and final discs, speed over time, and the margin
+    min_j d_ij - d_prox over time (negative inside another robot's disc)."""
+    figure = Figure(figsize=(15, 4.5 * len(panels)), layout="constrained")
+    for (title, plan), (paths, speed, margin) in zip(panels, figure.subplots(len(panels), 3, squeeze=False)):
+        _draw_paths(paths, plan, title)
+        time_axis = np.arange(plan.xs.shape[0]) * plan.problem.dt
+        nearest = nearest_distances(plan.problem, plan.xs)  # [K + 1, N]
+        speed.plot(time_axis, plan.xs[..., 2].numpy(), lw=1)
+        speed.set(xlabel="time [s]", ylabel="speed v [m/s]", title="speed")
+        margin.plot(time_axis, (nearest - plan.problem.d_prox).numpy(), lw=1)
+        margin.axhline(0.0, color="black", ls="--", lw=1)
+        margin.set(xlabel="time [s]", ylabel="min_j d_ij - d_prox [m]", title="distance margin to d_prox")
+    figure.savefig(path, dpi=120)
+
+
+def plot_comparison(table: pd.DataFrame, path: Path) -> None:
+    figure = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = figure.subplots()
+    labels = {"attention_gain": "ours: MAPPO training iterations", "dp_ilqr": "DP-iLQR: solver iterations"}
+    for method, label in labels.items():
+        rows = table[table.method == method]
+        mean, std = rows.normalized_cost_mean, rows.normalized_cost_std
+        ax.plot(rows.iteration, mean, marker=".", label=label)
+        ax.fill_between(rows.iteration, (mean - std).clip(lower=1e-3), mean + std, alpha=0.2)
+    ax.set(xlabel="iteration", ylabel="normalised cost  mean_i J_i / L²", yscale="log")
+    ax.legend()
+    figure.savefig(path, dpi=120)
+
+
+def _write_json(path: Path, command: str, settings: Settings, **content) -> None:
+    record = {"command": command, "seed": settings.seed, "versions": package_versions(), "settings": asdict(settings)}
+    path.write_text(json.dumps({**record, **content}, indent=2, default=float))
+
+
+def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
+    """Trains the policy (saved as ``<policy_dir>/robots.pt``), runs DP-iLQR on the same
+    instances and writes the comparison files."""
+    start = time.perf_counter()
+    results_dir.mkdir(parents=True, exist_ok=True)
+    training_task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml()
+    training_task.config["n_agents"] = TRAINING_AGENTS
+    horizon = training_task.config["max_steps"]
+    seeds = evaluation_seeds(settings.evaluation_instances)
+    evaluator = IterationEvaluator(
+        navigation_task(training_task.config, TRAINING_AGENTS, seeds), settings.envs * horizon
+    )
+    algorithm = MappoConfig.get_from_yaml()
+    # Every robot has its own cost: BenchMARL's shared MAPPO critic gives the whole group one value.
+    algorithm.share_param_critic = False
+    algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
+    with tempfile.TemporaryDirectory() as folder:
+        experiment = Experiment(
+            task=training_task,
+            algorithm_config=algorithm,
+            model_config=AttentionGainConfig.get_from_yaml(),
+            critic_model_config=MlpConfig.get_from_yaml(),
+            seed=settings.seed,
+            config=experiment_config(settings, folder, horizon),
+            callbacks=[evaluator],
+        )
+        experiment.run()
+    policy_file = export_group_policies(experiment, policy_dir)[GROUP]
+    training_seconds = time.perf_counter() - start
+
+    problems = [random_instance(TRAINING_AGENTS, seed, horizon=horizon) for seed in seeds]
+    ilqr_rows, ilqr_plans = solve_dp_ilqr(problems, settings.ilqr_budgets)
+    table = pd.DataFrame(evaluator.rows + ilqr_rows)
+    table.to_csv(results_dir / "comparison.csv", index=False)
+    plot_comparison(table, results_dir / "comparison.png")
+    plot_trajectories(
+        [
+            (f"DP-iLQR, budget of {max(settings.ilqr_budgets)} iLQR iterations", ilqr_plans[0]),
+            (f"ours, {settings.iterations} training iterations", evaluator.plans[0]),
+        ],
+        results_dir / "trajectories.png",
+    )
+    _write_json(
+        results_dir / "comparison.json",
+        command,
+        settings,
+        instance_seeds=seeds,
+        policy=str(policy_file),
+        frames_per_iteration=settings.envs * horizon,
+        training_seconds=training_seconds,
+        total_seconds=time.perf_counter() - start,
+        final={"attention_gain": evaluator.rows[-1], "dp_ilqr": ilqr_rows[-1]},
+    )
+    return table
+
+
+def format_scalability(table: pd.DataFrame) -> str:
+    def pm(mean, std, digits):
+        return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+    lines = [
+        f"{'robots':>6} | {'normalised cost':>17} | {'violations':>13} | {'goals reached':>13} | {'paper cost':>10}",
+        "-" * 72,
+    ]
+    for row in table.itertuples():
+        paper = PAPER_SCALABILITY.get(row.n_agents)
+        lines.append(
+            f"{row.n_agents:>6} | {pm(row.normalized_cost_mean, row.normalized_cost_std, 2):>17} | "
+            f"{pm(row.violations_mean, row.violations_std, 1):>13} | {row.goal_reached_rate:>12.0%} | "
+            f"{pm(*paper, 0) if paper else '':>10}"
+        )
+    lines.append("(paper: Table scalability, normalised by the arena size by a formula it does not state)")
+    return "\n".join(lines)
+
+
+def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
+    """Evaluates the saved policy, unchanged, for every number of robots and writes the files.
+
+    Its parameters do not depend on the number of robots: policy_io rebuilds BenchMARL's policy
+    module for the new group size (an experiment that is never run) and loads the state_dict."""
+    results_dir.mkdir(parents=True, exist_ok=True)
+    policy_file = policy_dir / f"{GROUP}.pt"
+    seeds = evaluation_seeds(settings.scalability_instances)
+    rows, panels = [], []
+    with tempfile.TemporaryDirectory() as folder:
+        for n_agents in tqdm(settings.scalability_agents, desc="robots"):
+            loaded = load_group_policy(
+                policy_file,
+                group=GROUP,
+                expected_task=TASK_NAME,
+                task_overrides={"n_agents": n_agents, "instance_seeds": seeds},
+                scratch=Path(folder),
+            )
+            task = loaded.experiment.task
+            plans = instance_plans(task, policy_actions(loaded.policy, task))
+            loaded.experiment.close()
+            rows.append({"n_agents": n_agents, "arena_side": plans[0].side, **scores(plans)})
+            if n_agents != TRAINING_AGENTS:  # Fig. scalability shows the robots it was not trained on
+                panels.append(plans[0])
+    table = pd.DataFrame(rows)
+    table.to_csv(results_dir / "scalability.csv", index=False)
+    print(format_scalability(table))
+
+    columns = 2 if len(panels) > 1 else 1
+    rows_of_panels = math.ceil(len(panels) / columns)
+    figure = Figure(figsize=(6 * columns, 6 * rows_of_panels), layout="constrained")
+    for ax, plan in zip(figure.subplots(rows_of_panels, columns, squeeze=False).flat, panels):
+        _draw_paths(ax, plan, f"{plan.problem.n_agents} robots")
+    figure.savefig(results_dir / "scalability.png", dpi=120)
+    _write_json(
+        results_dir / "scalability.json",
+        command,
+        settings,
+        instance_seeds=seeds,
+        policy=str(policy_file),
+        rows=rows,
+        paper=PAPER_SCALABILITY,
+    )
+    return table
+
+
+def main(argv: Sequence[str]) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("experiment", choices=("compare", "scalability"))
+    parser.add_argument("--quick", action="store_true", help="small setting for CI, under results/navigation/quick/")
+    parser.add_argument("--results-dir", type=Path, help="default results/navigation[/quick]")
+    parser.add_argument("--policy-dir", type=Path, help=f"default policies/navigation[/quick]; file {GROUP}.pt")
+    parser.add_argument("--seed", type=int, default=FULL.seed)
+    parser.add_argument("--iterations", type=int, help="MAPPO training iterations (default: the setting's)")
+    args = parser.parse_args(argv)
+    settings = replace(QUICK if args.quick else FULL, seed=args.seed)
+    if args.iterations is not None:
+        settings = replace(settings, iterations=args.iterations)
+    subfolder = "quick" if args.quick else ""
+    results_dir = args.results_dir or RESULTS / subfolder
+    policy_dir = args.policy_dir or POLICIES / subfolder
+    command = shlex.join(["python", "-m", __spec__.name, *argv])
+    run = compare if args.experiment == "compare" else scalability
+    run(settings, results_dir, policy_dir, command)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

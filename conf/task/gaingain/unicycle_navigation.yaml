@@ -1,0 +1,19 @@
+# `task=gaingain/unicycle_navigation`: the multi-robot navigation game of the paper's Section
+# subsec:ilqr_results (tasks/unicycle_navigation.py documents dynamics, cost, reward, observations).
+# Centralised critics read the global `state` (every robot's world-frame game state and the
+# elapsed time), so BenchMARL's default MLP critic works. Every robot has its own reward: give
+# MAPPO one value per robot with `algorithm.share_param_critic=false`.
+
+# The horizon K: the game ends (terminates) after this many steps of dt = 0.05 s.
+max_steps: 100
+# N robots, one per team, all in the BenchMARL group "robots" with a shared policy.
+n_agents: 7
+# null: random instances (seeds 0 .. random_pool_size - 1, drawn per env at every reset);
+# an int or a list: fixed instances of dp_ilqr.random_instance, env e plays seeds[e % len].
+instance_seeds: null
+random_pool_size: 4096
+# Robots observe the others within this distance (r_comm = d_prox = 0.5 m in the paper).
+comm_radius: 0.5
+# Control bounds, |acceleration| in m/s^2 and |turn rate| in rad/s; VMAS clamps to them.
+max_acceleration: 3.0
+max_turn_rate: 2.0

@@ -1,0 +1,346 @@
+"""The multi-robot navigation game of the paper's Section ``subsec:ilqr_results`` as a VMAS
+scenario and BenchMARL task (``task=gaingain/unicycle_navigation``).
+
+N robots (``n_agents``, default 7), one per team, drive unicycles, state x = [p_x, p_y, v, theta]
+and control u = [acceleration, turn rate], with the explicit Euler step of the DP-iLQR baseline
+(``dp_ilqr.unicycle_step``, dt = ``NavigationProblem.dt`` = 0.05) for K = ``max_steps`` = 100 steps.
+
+Teams and groups. Every robot is its own team (its own cost J_i), but BenchMARL shares parameters
+within a group, and the paper's policy is the same for every robot (the scalability test runs the
+7-robot policy on 4 to 15 robots), so all robots form ONE group ``robots`` with shared parameters;
+the rewards stay per robot.
+
+Instances. Starts and goals come from ``dp_ilqr.random_instance`` itself, so the learned policy
+and DP-iLQR play the same games. The arena side is L = 2 ceil(sqrt(N)) m (constant robot density;
+the spawn area grows with N). ``instance_seeds`` picks the mode:
+
+- an int or a list of ints: fixed instances, env e always plays ``instance_seeds[e % len]`` (for
+  comparisons with DP-iLQR, the experiments evaluate on seeds >= 1_000_000);
+- null: random mode for training, every reset draws each env's instance uniformly from the seeds
+  0 .. ``random_pool_size`` - 1. The generator is a per-instance NumPy sampler; drawing from a
+  bank made once keeps resets batched over envs.
+
+Game cost of robot i, the J_i of ``NavigationProblem.agent_costs``: at every step k < K
+(x_i - g_i)^T M (x_i - g_i) + u_i^T R u_i + sum_{j != i} C(d_ij), C(d) = beta (d - d_prox)^2 for
+d < d_prox (0 else), and on the last step also the terminal (x_i(K) - g_i)^T 100 M (...) and
+sum_j C(d_ij(K)); M = diag(1, 1, 1, 0) (any final heading), R = I, beta = 1e4 and d_prox = 0.5 are
+NavigationProblem's. ``info["game_cost"]`` is this unscaled stage cost. The reward is minus the
+stage cost over K L^2, so an episode's return is -J_i / (K L^2): minus the normalised cost
+J_i / L^2 that the experiments report (Table scalability normalises by the arena size), per step.
+L^2 because quadratic costs grow with squared distances, which grow as L^2 at constant density:
+rewards keep their scale for every N. K because BenchMARL's PPO normalises neither rewards nor
+advantages and the critic's outputs start of order 1: with returns of order 100 its fit had not
+begun after hundreds of steps.
+
+Observation of robot i (a dict, so ``attention_gain`` picks its structured layout), every vector
+in the robot's body frame (rotated by -theta_i), so the observation, and a gain policy
+u = sum_p k^p x^p, vanish at the goal (at rest) whatever the heading:
+
+- ``own_state`` [4]: the robot relative to its goal at rest: [R(p_i - g_i), R v_i e(theta_i)]
+  = [forward and lateral position error, v_i, 0];
+- ``neighbour_states`` [N - 1, 4]: the other robots in index order relative to robot i,
+  [R(p_j - p_i), R(v_j e(theta_j) - v_i e(theta_i))], zero beyond the communication radius;
+- ``neighbour_mask`` [N - 1]: 1.0 where |p_j - p_i| <= ``comm_radius`` (r_comm = d_prox = 0.5).
+
+Controls are clamped by VMAS to |a| <= ``max_acceleration`` (3 m/s^2) and |omega| <=
+``max_turn_rate`` (2 rad/s); a tanh-squashed policy explores in proportion to them. DP-iLQR plans
+are unconstrained: on the 20 evaluation instances of 7 robots they turn at under 0.75 rad/s
+(robots start facing their goal) and exceed 3 m/s^2 only in their first steps (1-3 % of the
+controls, peak 6.8 m/s^2), so the bound costs a learned policy a little of the initial transient.
+
+``info`` per robot: ``game_cost`` (the unscaled stage cost), ``min_distance`` (to the nearest
+other robot), ``goal_distance`` (|p_i - g_i|) and ``game_state`` (world frame: [p_i - g_i, p_i,
+v_i, cos theta_i, sin theta_i]), after the step. As for the package's other tasks
+(``tasks/registry.py``), BenchMARL also gets a global ``state``: every robot's ``game_state`` and
+the elapsed fraction of the horizon, which centralised critics read (so BenchMARL's default MLP
+critic works; the structured observations are for the policy). With one reward per robot, MAPPO
+needs ``share_param_critic=False``: its shared critic gives the whole group one value.
+
+VMAS agents only carry actions and draw the robots: they are immovable, non-colliding discs of
+radius d_prox / 2 (two discs touch at d_prox), moved to the game state after every step.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.resources
+import math
+from typing import Callable, Optional, Sequence
+
+import torch
+from benchmarl.environments import Task
+from benchmarl.utils import DEVICE_TYPING
+from torch import Tensor
+from torchrl.envs import EnvBase, StepCounter, Transform
+from torchrl.envs.libs.vmas import VmasEnv
+from vmas.simulator.core import Agent, Sphere, World
+from vmas.simulator.dynamics.static import Static
+from vmas.simulator.scenario import BaseScenario
+from vmas.simulator.utils import Color
+
+from benchmarl_gaingain.baselines.dp_ilqr import DTYPE, NavigationProblem, random_instance, unicycle_step
+from benchmarl_gaingain.tasks.registry import GainGainClass, STEP_COUNT, TeamState
+
+GROUP = "robots"
+CONFIG_PATH = importlib.resources.files("benchmarl_gaingain.conf") / "task" / "gaingain" / "unicycle_navigation.yaml"
+
+
+def robot_names(n_agents: int) -> list[str]:
+    return [f"robot_{i}" for i in range(n_agents)]
+
+
+def _body_frame(vectors: Tensor, heading: Tensor) -> Tensor:
+    """World vectors [..., 2] in the frame of unit headings [..., 2] (rotation by -theta)."""
+    cos, sin = heading[..., 0], heading[..., 1]
+    x, y = vectors[..., 0], vectors[..., 1]
+    return torch.stack((cos * x + sin * y, cos * y - sin * x), dim=-1)
+
+
+def other_robots(n_agents: int, device=None) -> Tensor:
+    """[N, N - 1]: row i lists the robots other than i in index order (robot i's neighbour slots)."""
+    everyone = torch.arange(n_agents, device=device)
+    return everyone.expand(n_agents, -1)[everyone[:, None] != everyone].view(n_agents, -1)
+
+
+def observe(state: Tensor, goals: Tensor, comm_radius: float) -> dict[str, Tensor]:
+    """Every robot's observation (module docstring) from states and goals [B, N, 4]."""
+    others = other_robots(state.shape[-2], state.device)
+    position, speed, theta = state[..., :2], state[..., 2:3], state[..., 3]
+    heading = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)  # [B, N, 2]
+    velocity = speed * heading
+    own = torch.cat((_body_frame(position - goals[..., :2], heading), _body_frame(velocity, heading)), -1)
+
+    offsets = position[..., others, :] - position.unsqueeze(-2)  # [B, N, N - 1, 2]
+    relative_velocity = velocity[..., others, :] - velocity.unsqueeze(-2)
+    linked = torch.linalg.vector_norm(offsets, dim=-1) <= comm_radius  # [B, N, N - 1]
+    frame = heading.unsqueeze(-2)
+    neighbours = torch.cat((_body_frame(offsets, frame), _body_frame(relative_velocity, frame)), -1)
+    return {
+        "own_state": own.float(),
+        "neighbour_states": torch.where(linked.unsqueeze(-1), neighbours, 0.0).float(),
+        "neighbour_mask": linked.float(),
+    }
+
+
+def nearest_distances(problem: NavigationProblem, states: Tensor) -> Tensor:
+    """Distance of every robot to its nearest other robot, [..., N], for states [..., N, 4]."""
+    distances = problem.pair_distances(states)  # [..., N, N]
+    itself = torch.eye(distances.shape[-1], dtype=torch.bool, device=distances.device)
+    return torch.where(itself, torch.inf, distances).amin(-1)
+
+
+def game_state(state: Tensor, goals: Tensor) -> Tensor:
+    """[p - g, p, v, cos theta, sin theta] per robot, [..., N, 7], in the world frame."""
+    theta = state[..., 3:]
+    return torch.cat((state[..., :2] - goals[..., :2], state[..., :3], torch.cos(theta), torch.sin(theta)), -1)
+
+
+def _quadratic(v: Tensor, weight: Tensor) -> Tensor:
+    return torch.einsum("...i,ij,...j->...", v, weight, v)
+
+
+def proximity_costs(problem: NavigationProblem, state: Tensor) -> Tensor:
+    """sum_{j != i} C(d_ij) per robot, [B, N], for states [B, N, 4]."""
+    distances = problem.pair_distances(state)  # [B, N, N]
+    others = ~torch.eye(state.shape[-2], dtype=torch.bool, device=state.device)
+    penetration = torch.clamp(problem.d_prox - distances, min=0.0)
+    return problem.beta * (penetration.square() * others).sum(dim=-1)
+
+
+class UnicycleNavigationScenario(BaseScenario):
+    def make_world(
+        self,
+        batch_dim: int,
+        device: torch.device,
+        horizon: int = 100,
+        n_agents: int = 7,
+        instance_seeds: int | Sequence[int] | None = None,
+        random_pool_size: int = 4096,
+        comm_radius: float = 0.5,
+        max_acceleration: float = 3.0,
+        max_turn_rate: float = 2.0,
+    ) -> World:
+        if n_agents < 2:
+            raise ValueError(f"unicycle_navigation n_agents={n_agents!r}: expected at least 2 robots")
+        if not comm_radius >= 0:
+            raise ValueError(f"unicycle_navigation comm_radius={comm_radius!r}: expected a distance >= 0")
+        if not (max_acceleration > 0 and max_turn_rate > 0):
+            raise ValueError(
+                f"unicycle_navigation max_acceleration={max_acceleration!r}, max_turn_rate="
+                f"{max_turn_rate!r}: expected bounds > 0"
+            )
+        self.random_mode = instance_seeds is None
+        if self.random_mode:
+            if random_pool_size < 1:
+                raise ValueError(f"unicycle_navigation random_pool_size={random_pool_size!r}: expected >= 1")
+            seeds = range(random_pool_size)
+        else:
+            seeds = [instance_seeds] if isinstance(instance_seeds, int) else list(instance_seeds)
+            if not seeds:
+                raise ValueError("unicycle_navigation instance_seeds=[]: expected a seed, a list of seeds or null")
+        problems, sides = zip(*(random_instance(n_agents, seed, horizon=horizon) for seed in seeds))
+        self.bank_starts = torch.stack([p.x0 for p in problems]).to(device)  # [I, N, 4]
+        self.bank_goals = torch.stack([p.goals for p in problems]).to(device)
+        self.arena_side = sides[0]  # the same for every instance of N robots
+        # The game's weights, d_prox, beta and dt: those of the instances DP-iLQR solves.
+        self.problem = problems[0]
+        self.horizon = horizon
+        self.comm_radius = comm_radius
+        self.reward_scale = 1.0 / (horizon * self.arena_side**2)
+        # VMAS shows at least +-viewer_zoom^2 around the origin (more if the robots are further out).
+        self.viewer_zoom = math.sqrt(0.5 * self.arena_side + self.problem.d_prox)
+
+        world = World(batch_dim, device, substeps=1)
+        for name in robot_names(n_agents):
+            world.add_agent(
+                Agent(
+                    name=name,
+                    shape=Sphere(radius=0.5 * self.problem.d_prox),
+                    movable=False,
+                    collide=False,
+                    dynamics=Static(),
+                    action_size=2,
+                    u_range=[max_acceleration, max_turn_rate],
+                    color=Color.GRAY,
+                )
+            )
+        self.agent_index = {agent.name: i for i, agent in enumerate(world.agents)}
+
+        def game_tensor(*shape) -> Tensor:
+            return torch.zeros(batch_dim, *shape, dtype=DTYPE, device=device)
+
+        self.instance = torch.arange(batch_dim, device=device) % len(seeds)  # bank index per env
+        self.state, self.goals = game_tensor(n_agents, 4), game_tensor(n_agents, 4)
+        self.stage_cost = game_tensor(n_agents)  # unscaled, of the last step
+        self.time = torch.zeros(batch_dim, dtype=torch.long, device=device)
+        self._view = None
+        return world
+
+    def reset_world_at(self, env_index: int | None = None):
+        envs = slice(None) if env_index is None else env_index
+        if self.random_mode:
+            shape = self.instance[envs].shape
+            self.instance[envs] = torch.randint(len(self.bank_starts), shape, device=self.world.device)
+        self.state[envs] = self.bank_starts[self.instance[envs]]
+        self.goals[envs] = self.bank_goals[self.instance[envs]]
+        self.stage_cost[envs] = 0.0
+        self.time[envs] = 0
+        self._state_changed()
+
+    def pre_step(self):
+        control = torch.stack([agent.action.u for agent in self.world.agents], dim=1).to(DTYPE)  # [B, N, 2]
+        problem = self.problem
+        cost = (
+            _quadratic(self.state - self.goals, problem.M)
+            + _quadratic(control, problem.R)
+            + proximity_costs(problem, self.state)
+        )
+        self.state = unicycle_step(self.state, control, problem.dt)
+        self.time = self.time + 1
+        terminal = _quadratic(self.state - self.goals, problem.M_terminal) + proximity_costs(problem, self.state)
+        self.stage_cost = cost + torch.where((self.time == self.horizon).unsqueeze(-1), terminal, 0.0)
+        self._state_changed()
+
+    def _state_changed(self):
+        self._view = None
+        # VMAS draws every agent from its own body state; nothing else reads these positions.
+        positions = self.state[..., :2].float()
+        for i, agent in enumerate(self.world.agents):
+            agent.set_pos(positions[:, i], batch_index=None)
+
+    def _step_view(self) -> dict[str, Tensor]:
+        # Built once per step for every robot, then sliced: VMAS asks agent by agent.
+        if self._view is None:
+            self._view = {
+                **observe(self.state, self.goals, self.comm_radius),
+                "min_distance": nearest_distances(self.problem, self.state).float(),
+                "goal_distance": torch.linalg.vector_norm(self.state[..., :2] - self.goals[..., :2], dim=-1).float(),
+                "game_state": game_state(self.state, self.goals).float(),
+            }
+        return self._view
+
+    def observation(self, agent: Agent) -> dict[str, Tensor]:
+        view, i = self._step_view(), self.agent_index[agent.name]
+        return {key: view[key][:, i] for key in ("own_state", "neighbour_states", "neighbour_mask")}
+
+    def reward(self, agent: Agent) -> Tensor:
+        return (-self.reward_scale * self.stage_cost[:, self.agent_index[agent.name]]).float()
+
+    def done(self) -> Tensor:
+        return self.time >= self.horizon
+
+    def info(self, agent: Agent) -> dict[str, Tensor]:
+        view, i = self._step_view(), self.agent_index[agent.name]
+        return {
+            "game_cost": self.stage_cost[:, i].float(),
+            "min_distance": view["min_distance"][:, i],
+            "goal_distance": view["goal_distance"][:, i],
+            "game_state": view["game_state"][:, i],
+        }
+
+    def extra_render(self, env_index: int = 0):
+        from vmas.simulator import rendering
+
+        marks = []
+        for goal in self.goals[env_index, :, :2].tolist():
+            mark = rendering.make_circle(radius=0.05)
+            transform = rendering.Transform()
+            transform.set_translation(*goal)
+            mark.add_attr(transform)
+            mark.set_color(*Color.RED.value)
+            marks.append(mark)
+        return marks
+
+
+class UnicycleNavigationClass(GainGainClass):
+    """The package's task class (specs with a global ``state``) for our scenario object, with every
+    robot in the group ``robots``."""
+
+    def get_env_fun(
+        self,
+        num_envs: int,
+        continuous_actions: bool,
+        seed: Optional[int],
+        device: DEVICE_TYPING,
+    ) -> Callable[[], EnvBase]:
+        config = copy.deepcopy(self.config)
+        # The game ends at its horizon (a termination, as in the paper's finite game), so VMAS
+        # gets no max_steps of its own.
+        horizon = config.pop("max_steps")
+        group_map = {GROUP: robot_names(config["n_agents"])}
+        return lambda: VmasEnv(
+            scenario=UnicycleNavigationScenario(),
+            num_envs=num_envs,
+            continuous_actions=continuous_actions,
+            seed=seed,
+            device=device,
+            categorical_actions=True,
+            clamp_actions=True,
+            group_map=group_map,
+            horizon=horizon,
+            **config,
+        )
+
+    def get_env_transforms(self, env: EnvBase) -> list[Transform]:
+        game_states = (GROUP, "info", "game_state")
+        return [StepCounter(step_count_key=STEP_COUNT), TeamState(game_states, self.config["max_steps"])]
+
+    def has_render(self, env: EnvBase) -> bool:
+        return True  # the robots' bodies follow the game state
+
+
+class UnicycleNavigationTask(Task):
+    """``gaingain/unicycle_navigation``; config in ``conf/task/gaingain/unicycle_navigation.yaml``."""
+
+    UNICYCLE_NAVIGATION = None
+
+    @staticmethod
+    def associated_class():
+        return UnicycleNavigationClass
+
+    def get_from_yaml(self, path: Optional[str] = None) -> UnicycleNavigationClass:
+        return super().get_from_yaml(str(path or CONFIG_PATH))
+
+
+TASK_NAME = f"{UnicycleNavigationTask.env_name()}/unicycle_navigation"
+TASKS = {TASK_NAME: UnicycleNavigationTask.UNICYCLE_NAVIGATION}

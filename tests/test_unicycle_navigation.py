@@ -1,0 +1,206 @@
+"""The unicycle navigation game: the same dynamics and cost as the DP-iLQR baseline, the
+communication graph of the observations, batched instances, BenchMARL/hydra wiring, and the
+experiment functions on a tiny setting."""
+
+import json
+import math
+
+import pandas as pd
+import pytest
+import torch
+from benchmarl.environments import task_config_registry
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import step_mdp
+
+from benchmarl_gaingain.baselines.dp_ilqr import DTYPE, random_instance
+from benchmarl_gaingain.experiments import navigation
+from benchmarl_gaingain.models.attention_gain import AttentionGain
+from benchmarl_gaingain.tasks.registry import STATE
+from benchmarl_gaingain.tasks.unicycle_navigation import (
+    GROUP,
+    observe,
+    TASK_NAME,
+    TASKS,
+    UnicycleNavigationClass,
+    UnicycleNavigationTask,
+)
+from test_plugin import compose, TINY_RUN
+
+
+
+@pytest.fixture
+def registered():
+    """Registers the task the way plugin.register will, and leaves the registry as it was."""
+    added = [name for name in TASKS if name not in task_config_registry]
+    for name, task in TASKS.items():
+        assert task_config_registry.setdefault(name, task) is task
+    yield
+    for name in added:
+        del task_config_registry[name]
+
+
+def make_env(num_envs: int, **config):
+    task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml()
+    task.config.update(config)
+    return task.get_env_fun(num_envs=num_envs, continuous_actions=True, seed=0, device="cpu")()
+
+
+def forward_controls(n_envs: int, n_agents: int, horizon: int) -> torch.Tensor:
+    """[B, K, N, 2] controls within the bounds that keep robots moving, so that pairs meet."""
+    config = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml().config
+    bounds = torch.tensor([config["max_acceleration"], config["max_turn_rate"]])
+    generator = torch.Generator().manual_seed(0)
+    us = (2 * torch.rand(n_envs, horizon, n_agents, 2, generator=generator) - 1) * bounds
+    us[..., 0] = us[..., 0].abs().clamp(max=2.0)
+    return us
+
+
+def test_dynamics_and_reward_are_dp_ilqr_rollout_and_cost():
+    seeds, n_agents = [3, 4, 5], 7
+    env = make_env(len(seeds), instance_seeds=seeds, n_agents=n_agents)
+    horizon = env.scenario.horizon
+    us = forward_controls(len(seeds), n_agents, horizon)
+    td = env.reset()
+    states, rewards, game_costs = [env.scenario.state.clone()], [], []
+    for k in range(horizon):
+        td[GROUP, "action"] = us[:, k]
+        td = env.step(td)
+        states.append(env.scenario.state.clone())
+        rewards.append(td["next", GROUP, "reward"].squeeze(-1))
+        game_costs.append(td["next", GROUP, "info", "game_cost"].squeeze(-1))
+        assert td["next", "done"].all() == (k == horizon - 1)
+        td = step_mdp(td)
+    states = torch.stack(states, dim=1)  # [B, K + 1, N, 4]
+    returns, total_game_costs = torch.stack(rewards, 1).sum(1), torch.stack(game_costs, 1).sum(1)  # [B, N]
+
+    violations = 0
+    for b, seed in enumerate(seeds):
+        problem, side = random_instance(n_agents, seed, horizon=horizon)
+        xs = problem.rollout(us[b].to(DTYPE))
+        torch.testing.assert_close(states[b], xs, rtol=0, atol=1e-10)
+        costs = problem.agent_costs(xs, us[b].to(DTYPE))
+        # reward = -stage cost / (K L^2)
+        torch.testing.assert_close(returns[b].to(DTYPE) * horizon * side**2, -costs, rtol=1e-5, atol=1e-3)
+        torch.testing.assert_close(total_game_costs[b].to(DTYPE), costs, rtol=1e-5, atol=1e-3)
+        violations += int((problem.pair_distances(xs) < problem.d_prox).sum()) - (horizon + 1) * n_agents
+    assert violations > 0, "the controls should bring some pairs inside d_prox, or the pair cost goes untested"
+
+
+def test_observations_mask_robots_beyond_comm_radius():
+    # Robot 1 is 0.3 m ahead of robot 0, robot 2 is 2 m away; robot 1 faces +y at 1 m/s.
+    state = torch.tensor([[[0.0, 0.0, 0.0, 0.0], [0.3, 0.0, 1.0, math.pi / 2], [2.0, 0.0, 0.5, 1.0]]], dtype=DTYPE)
+    goals = torch.tensor([[[1.0, 0.0, 0.0, 0.0], [0.3, 1.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]]], dtype=DTYPE)
+    obs = observe(state, goals, comm_radius=0.5)
+    torch.testing.assert_close(obs["neighbour_mask"][0], torch.tensor([[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]]))
+    # Robot 0's frame is the world frame: robot 1 at +0.3 m ahead, moving to the left at 1 m/s.
+    torch.testing.assert_close(obs["neighbour_states"][0, 0, 0], torch.tensor([0.3, 0.0, 0.0, 1.0]))
+    assert not obs["neighbour_states"][0, 0, 1].any() and not obs["neighbour_states"][0, 2].any()
+    # Robot 1 faces +y and its goal is 1 m ahead; own velocity in its frame is (v, 0).
+    torch.testing.assert_close(obs["own_state"][0, 1], torch.tensor([-1.0, 0.0, 1.0, 0.0]))
+
+    moved = state.clone()
+    moved[0, 2, :2] = torch.tensor([-1.0, 3.0])  # anywhere beyond r_comm of robots 0 and 1
+    moved_obs = observe(moved, goals, comm_radius=0.5)
+    for key in obs:
+        assert torch.equal(obs[key][:, :2], moved_obs[key][:, :2]), key
+
+
+def test_observations_and_critic_state_are_those_of_the_game_state():
+    task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml()
+    task.config.update(instance_seeds=[0, 1], n_agents=5)
+    env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=0, device="cpu")()
+    env = TransformedEnv(env, Compose(*task.get_env_transforms(env)))
+    td = env.rollout(3, policy=None, break_when_any_done=False)[:, -1]["next"]
+    scenario = env.base_env.scenario
+    expected = observe(scenario.state, scenario.goals, comm_radius=0.5)
+    for key, value in expected.items():
+        assert torch.equal(td[GROUP, "observation", key], value), key
+    # The critic's global state: every robot's world-frame game state, then the elapsed fraction.
+    world = td[STATE][:, :-1].view(2, 5, 7)
+    torch.testing.assert_close(world[..., :2], (scenario.state[..., :2] - scenario.goals[..., :2]).float())
+    torch.testing.assert_close(world[..., 2:5], scenario.state[..., :3].float())
+    torch.testing.assert_close(td[STATE][:, -1], torch.full((2,), 3 / scenario.horizon))
+
+
+def test_batched_envs_play_their_instances_and_random_mode_draws_from_the_pool():
+    seeds = [7, 8]
+    env = make_env(4, instance_seeds=seeds, n_agents=4)
+    env.reset()
+    for e in range(4):
+        problem, _ = random_instance(4, seeds[e % 2])
+        torch.testing.assert_close(env.scenario.state[e], problem.x0)
+        torch.testing.assert_close(env.scenario.goals[e], problem.goals)
+
+    env.rollout(5, break_when_any_done=False)
+    moved = env.scenario.state.clone()
+    env.scenario.reset_world_at(env_index=1)
+    torch.testing.assert_close(env.scenario.state[1], random_instance(4, seeds[1])[0].x0)
+    assert torch.equal(env.scenario.state[[0, 2, 3]], moved[[0, 2, 3]]) and env.scenario.time[1] == 0
+
+    pool = 3
+    env = make_env(16, n_agents=20, random_pool_size=pool)
+    env.reset()
+    starts = torch.stack([random_instance(20, seed)[0].x0 for seed in range(pool)])
+    drawn = (env.scenario.state.unsqueeze(1) == starts).all(-1).all(-1)  # [B, pool]
+    assert drawn.sum(-1).eq(1).all(), "every env plays exactly one instance of the pool"
+    assert drawn.any(0).sum() > 1, "envs draw different instances"
+
+
+def test_invalid_config_names_the_field():
+    with pytest.raises(ValueError, match="n_agents=1"):
+        make_env(1, n_agents=1)
+    with pytest.raises(ValueError, match="instance_seeds"):
+        make_env(1, instance_seeds=[])
+
+
+def test_task_composes_through_hydra_and_mappo_trains_one_iteration(registered, tmp_path):
+    from benchmarl.hydra_config import load_experiment_from_hydra, load_task_config_from_hydra
+
+    cfg = compose(["algorithm=mappo", "model=attention_gain", f"task={TASK_NAME}"])
+    task = load_task_config_from_hydra(cfg.task, TASK_NAME)
+    assert isinstance(task, UnicycleNavigationClass) and task.config["n_agents"] == 7
+
+    # BenchMARL's default MLP critic reads the global state; one value per robot.
+    run = ["algorithm=mappo", "algorithm.share_param_critic=false", "model=attention_gain", f"task={TASK_NAME}"]
+    cfg = compose([*run, *TINY_RUN, "task.random_pool_size=8", f"experiment.save_folder={tmp_path}"])
+    experiment = load_experiment_from_hydra(cfg, task_name=TASK_NAME)
+    assert list(experiment.group_map) == [GROUP] and len(experiment.group_map[GROUP]) == 7
+    actor = next(m for m in experiment.policy.modules() if isinstance(m, AttentionGain))
+    assert actor.layout.name == "structured" and actor.share_params
+    experiment.run()
+    assert experiment.n_iters_performed == 1
+
+
+def test_experiment_functions_write_their_files(registered, tmp_path):
+    settings = navigation.Settings(
+        iterations=1,
+        envs=2,
+        epochs=1,
+        minibatch_size=100,
+        evaluation_instances=2,
+        ilqr_budgets=(1, 2),
+        scalability_agents=(4, 7),
+        scalability_instances=2,
+    )
+    results, policies = tmp_path / "results", tmp_path / "policies"
+    comparison = navigation.compare(settings, results, policies, command="test")
+    table = navigation.scalability(settings, results, policies, command="test")
+
+    for name in ("comparison.csv", "comparison.png", "trajectories.png", "comparison.json", "scalability.csv",
+                 "scalability.png", "scalability.json"):
+        assert (results / name).is_file(), name
+    assert (policies / f"{GROUP}.pt").is_file()
+    saved = pd.read_csv(results / "comparison.csv")
+    assert list(saved.groupby("method").iteration.apply(list).items()) == [
+        ("attention_gain", [0, 1]),
+        ("dp_ilqr", [1, 2]),
+    ]
+    assert comparison.normalized_cost_mean.gt(0).all()
+    # The same policy on the same instances: the scalability row of 7 robots is the last
+    # evaluation of training.
+    final = comparison[comparison.method == "attention_gain"].iloc[-1]
+    seven = table[table.n_agents == 7].iloc[0]
+    assert seven.normalized_cost_mean == pytest.approx(final.normalized_cost_mean)
+    for name in ("comparison.json", "scalability.json"):
+        record = json.loads((results / name).read_text())
+        assert record["command"] == "test" and record["seed"] == 0 and record["versions"]["vmas"]
