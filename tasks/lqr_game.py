@@ -147,7 +147,7 @@ class LqrGameScenario(BaseScenario):
         self.stage_cost = cost + torch.where(self.time == horizon, terminal, 0.0)
         self._observations = None
 
-    def current_graph(self) -> Tensor:
+    def _communication_graph(self) -> Tensor:
         """Adjacency of the communication graph at the current step, [batch, N, N] bool."""
         if self.graph == "known":
             return self.adjacency[self.time]
@@ -157,7 +157,7 @@ class LqrGameScenario(BaseScenario):
     def _observe(self) -> dict:
         n_agents = self.instance.n_agents
         states = self.state.view(-1, n_agents, self.instance.agent_state_dim)  # [batch, N, X]
-        linked = self.current_graph()[:, torch.arange(n_agents, device=states.device)[:, None], self.others]
+        linked = self._communication_graph()[:, torch.arange(n_agents, device=states.device)[:, None], self.others]
         neighbour_states = torch.where(linked.unsqueeze(-1), states[:, self.others], 0.0)
         return {
             "own_state": states.float(),  # [batch, N, X]

@@ -30,8 +30,6 @@ from benchmarl_gaingain.tasks.lqr_game import LqrGameScenario
 
 SCENARIOS = {"lqr_game": LqrGameScenario}
 CONF = importlib.resources.files("benchmarl_gaingain.conf") / "task" / "gaingain"
-
-
 STATE, STEP_COUNT = "state", "step_count"
 
 
@@ -96,7 +94,8 @@ class GainGainClass(VmasClass):
 
     def info_spec(self, env: EnvBase) -> Optional[Composite]:
         info_spec = super().info_spec(env)
-        del info_spec[STATE], info_spec[STEP_COUNT]
+        if info_spec is not None:
+            del info_spec[STATE], info_spec[STEP_COUNT]
         return info_spec
 
     def state_spec(self, env: EnvBase) -> Composite:

@@ -1,0 +1,206 @@
+"""The distributed LQR game as a VMAS scenario and BenchMARL task (``tasks/lqr_game.py``)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from benchmarl.environments import task_config_registry
+from torchrl.envs import Compose, TransformedEnv
+
+from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr
+from benchmarl_gaingain.experiments.lqr import LinearFeedback
+from benchmarl_gaingain.models.attention_gain import AttentionGain
+from benchmarl_gaingain.plugin import register
+from benchmarl_gaingain.tasks.lqr_game import game_instance
+from benchmarl_gaingain.tasks.registry import GainGainTask, STATE
+
+N_ENVS = 64
+HORIZON = 30
+
+
+def make_env(n_envs=N_ENVS, seed=0, **options):
+    task = GainGainTask.LQR_GAME.get_from_yaml()
+    task.config.update(options)
+    env = task.get_env_fun(num_envs=n_envs, continuous_actions=True, seed=seed, device="cpu")()
+    return TransformedEnv(env, Compose(*task.get_env_transforms(env)))
+
+
+def scenario_of(env):
+    return env.base_env._env.scenario
+
+
+def random_actions(env, scale, generator):
+    spec = env.full_action_spec["agents", "action"]
+    return (scale * torch.randn(spec.shape, generator=generator)).float()
+
+
+def play(env, scale=0.1, seed=0):
+    """One episode under random actions; yields (x(k) float64, u(k) float64, next tensordict, scenario)."""
+    generator = torch.Generator().manual_seed(seed)
+    td = env.reset()
+    scenario = scenario_of(env)
+    for _ in range(HORIZON):
+        x = scenario.state.clone()
+        td["agents", "action"] = random_actions(env, scale, generator)
+        td = env.step(td)
+        yield x, td["agents", "action"][..., 0].double(), td["next"], scenario
+        td = td["next"]
+
+
+def test_dynamics_follow_x_plus_b_u_plus_bounded_noise():
+    env = make_env()
+    instance = scenario_of(env).instance
+    b = np.diag(instance.input_matrix)
+    initial = env.reset()["agents", "observation", "own_state"][..., 0]
+    assert initial.abs().max() <= instance.initial_state_bound
+    noises = []
+    for x, u, _, scenario in play(env):
+        noises.append((scenario.state - x - torch.tensor(b) * u).numpy())
+    noises = np.stack(noises)  # [K, envs, N]
+    assert np.abs(noises).max() <= instance.noise_bound
+    # noise is really there and independent per agent, env and step
+    assert noises.std() > 0.4 * instance.noise_bound
+    assert len(np.unique(noises.round(12))) == noises.size
+
+
+def test_observations_are_the_game_state():
+    env = make_env()
+    for _, _, next_td, scenario in play(env):
+        np.testing.assert_array_equal(
+            next_td["agents", "observation", "own_state"][..., 0].numpy(), scenario.state.float().numpy()
+        )
+        state = next_td[STATE]
+        np.testing.assert_allclose(state[:, :-1].numpy(), scenario.state.float().numpy())
+        np.testing.assert_allclose(state[:, -1].numpy(), scenario.time.numpy() / HORIZON)
+
+
+def test_rewards_sum_to_minus_the_stage_cost_of_the_instance_matrices():
+    env = make_env()
+    instance = scenario_of(env).instance
+    for k, (x, u, next_td, scenario) in enumerate(play(env)):
+        x, u = x.numpy(), u.numpy()
+        cost = np.einsum("ei,ij,ej->e", x, instance.state_cost[k], x)
+        cost += np.einsum("ei,ij,ej->e", u, instance.input_cost[k], u)
+        if k == HORIZON - 1:
+            x_final = scenario.state.numpy()
+            cost += np.einsum("ei,ij,ej->e", x_final, instance.state_cost[HORIZON], x_final)
+        rewards = next_td["agents", "reward"][..., 0].double().numpy()  # [envs, N]
+        np.testing.assert_allclose(rewards.sum(-1), -cost, rtol=1e-5)
+        np.testing.assert_allclose(rewards, np.broadcast_to(-cost[:, None] / instance.n_agents, rewards.shape), rtol=1e-5)
+        info = next_td["agents", "info", "stage_cost"][..., 0].double().numpy()
+        np.testing.assert_allclose(info, np.broadcast_to(cost[:, None], info.shape), rtol=1e-5)
+        assert next_td["done"].all() == (k == HORIZON - 1)
+        assert next_td["terminated"].all() == (k == HORIZON - 1)
+
+
+def test_lqr_gains_played_in_the_env_cost_their_expectation():
+    env = make_env(n_envs=4000)
+    instance = scenario_of(env).instance
+    solution = solve_finite_horizon_lqr(instance)
+    rollout = env.rollout(HORIZON, LinearFeedback(solution.gains, instance.n_agents))
+    costs = rollout["next", "agents", "info", "stage_cost"][..., 0, 0].sum(-1).double()
+    standard_error = costs.std() / len(costs) ** 0.5
+    assert abs(costs.mean() - solution.expected_cost) < 4 * standard_error
+
+
+def neighbours_in_slots(adjacency):
+    """adjacency [..., N, N] -> what agent i's neighbour_mask must be: [..., N, N - 1]."""
+    n = adjacency.shape[-1]
+    others = np.array([[j for j in range(n) if j != i] for i in range(n)])
+    return np.take_along_axis(adjacency, np.broadcast_to(others, adjacency.shape[:-1] + (n - 1,)), axis=-1)
+
+
+def check_neighbour_observation(observation, expected_mask):
+    mask = observation["neighbour_mask"].numpy()
+    np.testing.assert_array_equal(mask, expected_mask.astype(np.float32))
+    own = observation["own_state"][..., 0].numpy()  # [envs, N]
+    others_states = neighbours_in_slots(np.broadcast_to(own[:, None, :], own.shape + own.shape[-1:]))
+    np.testing.assert_array_equal(observation["neighbour_states"][..., 0].numpy(), np.where(mask > 0, others_states, 0.0))
+
+
+def test_neighbour_masks_follow_the_known_graph_at_every_step():
+    env = make_env()
+    instance = scenario_of(env).instance
+    initial = np.broadcast_to(neighbours_in_slots(instance.adjacency[0] > 0), (N_ENVS, 5, 4))
+    check_neighbour_observation(env.reset()["agents", "observation"], initial)
+    for k, (_, _, next_td, _) in enumerate(play(env)):
+        expected = np.broadcast_to(neighbours_in_slots(instance.adjacency[k + 1] > 0), (N_ENVS, 5, 4))
+        check_neighbour_observation(next_td["agents", "observation"], expected)
+
+
+def test_neighbour_masks_follow_the_proximity_rule():
+    env = make_env(graph="proximity")
+    seen = []
+    for _, _, next_td, _ in play(env, scale=0.3):
+        own = next_td["agents", "observation", "own_state"][..., 0].double().numpy()
+        close = np.abs(own[:, :, None] - own[:, None, :]) < 0.2
+        check_neighbour_observation(next_td["agents", "observation"], neighbours_in_slots(close))
+        seen.append(neighbours_in_slots(close))
+    assert np.any(seen) and not np.all(seen)  # the actions spread the states: both cases occur
+
+
+def test_the_envs_of_a_batch_play_different_episodes():
+    env = make_env(n_envs=8)
+    initial = env.reset()["agents", "observation", "own_state"][..., 0]
+    assert len(torch.unique(initial)) == initial.numel()
+    zero = torch.zeros(env.full_action_spec["agents", "action"].shape)
+    rollout = env.rollout(HORIZON, lambda td: td.set(("agents", "action"), zero))
+    noise = rollout["next", "agents", "observation", "own_state"].diff(dim=1)  # u = 0: only w moves x
+    assert len(torch.unique(noise)) > 0.99 * noise.numel()
+
+
+def test_bad_options_are_refused_by_name():
+    with pytest.raises(ValueError, match="graph"):
+        make_env(graph="ring")
+    with pytest.raises(TypeError, match="n_agent"):
+        make_env(n_agent=5)
+
+
+def test_instance_is_the_one_the_experiment_builds():
+    instance = scenario_of(make_env(n_envs=1)).instance
+    reference = game_instance(HORIZON)
+    np.testing.assert_array_equal(instance.state_cost, reference.state_cost)
+    np.testing.assert_array_equal(instance.adjacency, reference.adjacency)
+
+
+def test_task_composes_through_hydra_and_a_tiny_mappo_run_completes(tmp_path):
+    from benchmarl.hydra_config import load_experiment_from_hydra
+    from hydra import compose, initialize_config_module
+
+    register()
+    assert task_config_registry["gaingain/lqr_game"] is GainGainTask.LQR_GAME
+    tiny = dict(
+        max_n_iters=1, max_n_frames=None, on_policy_collected_frames_per_batch=60,
+        on_policy_n_envs_per_worker=2, on_policy_n_minibatch_iters=1, on_policy_minibatch_size=60,
+        evaluation=False, loggers=[], create_json=False, checkpoint_at_end=False, save_folder=str(tmp_path),
+    )
+    overrides = ["algorithm=mappo", "model=attention_gain", "task=gaingain/lqr_game"]
+    overrides += [f"experiment.{key}={json.dumps(value)}" for key, value in tiny.items()]
+    with initialize_config_module(config_module="benchmarl.conf", version_base=None):
+        cfg = compose(config_name="config", overrides=overrides, return_hydra_config=True)
+    assert cfg.task.max_steps == HORIZON and cfg.task.graph == "known"
+    experiment = load_experiment_from_hydra(cfg, task_name="gaingain/lqr_game")
+    actors = [m for m in experiment.policy.modules() if isinstance(m, AttentionGain)]
+    assert actors and all(actor.layout.name == "structured" for actor in actors)
+    experiment.run()
+    assert experiment.n_iters_performed == 1
+
+
+def test_quick_experiment_writes_its_three_files(tmp_path):
+    out = tmp_path / "lqr"
+    subprocess.run(
+        [sys.executable, "-m", "benchmarl_gaingain.experiments.lqr", "--quick", "--out", str(out)],
+        check=True, timeout=120, capture_output=True,
+    )
+    curves = (out / "curves.csv").read_text().splitlines()
+    assert curves[0] == "method,iteration,cost,seed,episodes"
+    assert {line.split(",")[0] for line in curves[1:]} == {
+        "centralized_lqr", "zeroth_order", "ours_known", "ours_proximity"
+    }
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["methods"]["centralized_lqr"]["gap_to_centralized"]["gap"] == 0.0
+    assert summary["versions"]["benchmarl"]
+    assert (out / "cost_vs_iteration.png").stat().st_size > 0
