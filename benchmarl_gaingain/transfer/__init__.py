@@ -1,0 +1,1 @@
+"""Transfer of trained policies to other simulators and robots (``robotarium``: the Robotarium)."""

@@ -1,0 +1,524 @@
+"""Zero-shot transfer of the 3v3 pursuer and evader policies to the Robotarium's Python
+simulator (``rps``, PyPI ``robotarium-python-simulator``), and the Robotarium submission.
+
+    python -m benchmarl_gaingain.transfer.robotarium --policies policies/mappo/attention_gain \
+        [--episodes N] [--quick]
+    python -m benchmarl_gaingain.transfer.robotarium --policies policies/mappo/attention_gain \
+        --export robotarium_submission
+
+The first writes to ``results/robotarium/``: ``snapshots.png`` (4 times of episode 0),
+``episode0.gif``, ``episodes.csv`` (per episode: catches in VMAS and in rps, minimum
+inter-robot distance, barrier interventions, ...) and ``summary.json`` (command, seed,
+versions, the mapping). The second writes a folder that runs on the Robotarium with numpy and
+rps only: ``main.py``, ``numpy_policy.py`` (this package's forward pass and control loop),
+``pursuer.npz``, ``evader.npz`` (weights) and ``game.json`` (mapping, obstacles and initial
+conditions of episode 0).
+
+The mapping, training frame (VMAS: [-1, 1]^2 m, steps of dt = 0.1 s) -> Robotarium:
+
+- Space: per-axis scale. The boundary certificate keeps control points safety_radius / 2
+  (0.085 m) inside the 3.2 x 2.0 m arena, and that rectangle is the image of the training
+  arena: x scaled by 1.515, y by 0.915. Observations are computed in the training frame from
+  the robots' positions mapped back, so the policies see the geometry they were trained on
+  (obstacles included; on the Robotarium they are virtual, drawn, not physical).
+- Time: each policy action is held for ``steps_per_action`` Robotarium iterations (33 ms
+  each); 30 iterations per training step make the fastest agent (evaders, 1.3 m/s) 0.199 m/s
+  at most along x, under the certificate's 0.2 m/s limit, so the certificate never has to
+  rescale a command. One training second is 9.9 physical seconds; an episode (100 steps)
+  3000 iterations, 99 s.
+- Action -> velocity. BenchMARL's MAPPO actor is a TanhNormal; its deterministic action is
+  tanh(loc) (clamped to +-(1 - 1e-6)) mapped onto the action bounds [-1, 1]. VMAS's
+  simple_tag makes it a force u_multiplier * action (3 for pursuers, 4 for evaders) on a
+  unit mass; each 0.1 s step damps the velocity by (1 - 0.25) and integrates the force over
+  10 substeps, clamping the speed to max_speed (1.0, 1.3 m/s); a constant action settles at
+  0.4 u_multiplier * action, clamped. Each robot tracks such a virtual VMAS body: the policy
+  acts on the robot's position and the body's velocity, the VMAS step advances that velocity,
+  and the velocity (in m/s on the Robotarium) is the holonomic command. The body's velocity,
+  not the robot's measured one, is what the policies observe: in VMAS the arena wall clamps
+  positions and leaves velocities alone, so an agent pressed against it still observes the
+  velocity it pushes with; a measured velocity would be zero there, a state never seen in
+  training (measured velocities made the pursuers wander off in a trial run). Every
+  iteration the command goes through rps's single-integrator barrier certificate with
+  boundary (collisions and arena, rps's defaults) and its near-identity projection
+  (``create_si_to_uni_mapping``, 0.05 m); the unicycle command is finally scaled down,
+  curvature kept, where a wheel would exceed its speed limit.
+
+Catches on the Robotarium: ``robotarium_catches`` is the game's metric (distance <= 0.125 m)
+on the control points mapped back to the training frame, at the policy steps, exactly like
+VMAS's count; the certificate keeps control points >= 0.17 m apart, i.e. >= 0.11 to 0.19 m in
+the training frame depending on the direction, so few such catches can happen.
+``robotarium_contacts`` counts the same at 0.2 m in physical metres (a pursuer pressed against
+an evader's safety distance). A barrier intervention is an iteration where the certificate
+changed some robot's command by more than ``INTERVENTION_TOL``: rps runs cvxopt with relaxed
+tolerances (1e-2), whose solutions move commands by up to about 0.012 m/s even when no
+constraint is active. ``wall_interventions`` counts those in which every robot whose command
+changed was within ``WALL_GAP`` of the boundary the certificate enforces (a robot pushing
+into the arena's edge, as VMAS agents do against its wall).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import math
+import shutil
+import sys
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Dict, Tuple
+
+import numpy as np
+import pandas as pd
+import torch
+from benchmarl.environments import task_config_registry
+from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
+from torchrl.modules.distributions import TanhNormal
+
+from benchmarl_gaingain.evaluation import play, role_groups
+from benchmarl_gaingain.models.attention_gain import AttentionGain
+from benchmarl_gaingain.models.tokens import EntityLayout
+from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy
+from benchmarl_gaingain.stats import cumulative_catches
+from benchmarl_gaingain.transfer import numpy_policy
+from benchmarl_gaingain.transfer.numpy_policy import (
+    ACTIVATIONS,
+    ArenaMap,
+    GAME_FILE,
+    GameController,
+    NumpyPolicy,
+    robotarium_loop,
+    Trace,
+)
+from benchmarl_gaingain.versions import package_versions
+
+TASK = "gaingain/simple_tag_3v3"
+TEAMS = ("pursuer", "evader")
+RESULTS = Path("results/robotarium")
+TEMPLATE = Path(__file__).resolve().parent / "submission_template"
+
+# rps's own defaults, written out because game.json passes them to the submission.
+BARRIER = {"barrier_gain": 100, "safety_radius": 0.17, "magnitude_limit": 0.2}
+PROJECTION_DISTANCE = 0.05
+ANGULAR_VELOCITY_LIMIT = math.pi
+INTERVENTION_TOL = 0.02  # m/s; above cvxopt's tolerance noise (see the module docstring)
+WALL_GAP = 0.1  # m
+CONTACT_RADIUS = 0.2  # m, physical
+START_CLEARANCE = 0.02  # m beyond the certificate's safety radius, between initial robot centres
+QUICK_EPISODES, QUICK_STEPS = 2, 20
+
+
+# ---------------------------------------------------------------------------- policies
+def _one(modules, kind, policy_name: str):
+    found = [m for m in modules if isinstance(m, kind)]
+    if len(found) != 1:
+        raise ValueError(f"{policy_name}: expected one {kind.__name__} module, found {len(found)}")
+    return found[0]
+
+
+def policy_arrays(policy: TensorDictModuleBase, name: str = "policy") -> Dict[str, np.ndarray]:
+    """The arrays ``NumpyPolicy`` reads: a BenchMARL TanhNormal actor whose network is a
+    decentralised attention gain on an entity layout (our 3v3 policies)."""
+    modules = list(policy.modules())
+    model = _one(modules, AttentionGain, name)
+    head = _one(modules, ProbabilisticTensorDictModule, name)
+    if head.distribution_class is not TanhNormal or set(head.distribution_kwargs) - {"low", "high"}:
+        raise ValueError(
+            f"{name}: expected BenchMARL's TanhNormal head with low/high only, got "
+            f"{head.distribution_class.__name__} with {sorted(head.distribution_kwargs)}"
+        )
+    decentralised_actor = not model.centralised and not model.extra_names and model.stochastic
+    if not isinstance(model.layout, EntityLayout) or not decentralised_actor:
+        raise ValueError(
+            f"{name}: the numpy forward pass covers decentralised stochastic actors on an entity "
+            f"layout; got layout {model.layout.name!r}, centralised={model.centralised}, "
+            f"extra inputs {model.extra_names}, stochastic={model.stochastic}"
+        )
+    first = model.gain_net.layers[0]
+    activations = [type(m).__name__ for m in (first.beta, first.chi, first.psi)]
+    unsupported = sorted(set(activations) - set(ACTIVATIONS))
+    if unsupported:
+        raise ValueError(
+            f"{name}: activations {unsupported} have no numpy version; supported {sorted(ACTIVATIONS)}"
+        )
+    arrays = {
+        "gather_index": model.layout.gather_index.numpy(),
+        "flag_index": model.layout.flag_index.numpy(),
+        "type_codes": model.layout.type_codes.numpy(),
+        "state_dim": np.array(model.state_dim),
+        "comm_radius": np.array(np.nan if model.comm_radius is None else model.comm_radius),
+        "activations": np.array(activations),
+        "n_layers": np.array(len(model.gain_net.layers)),
+        "action_low": head.distribution_kwargs["low"].numpy(),
+        "action_high": head.distribution_kwargs["high"].numpy(),
+    }
+    for i, layer in enumerate(model.gain_net.layers):
+        for key, linear in (("qkv", layer.query_key_value), ("out", layer.output)):
+            arrays[f"layer{i}_{key}_w"] = linear.weight.detach().numpy()
+            arrays[f"layer{i}_{key}_b"] = linear.bias.detach().numpy()
+    return arrays
+
+
+def load_team_policies(folder: Path) -> Dict[str, LoadedPolicy]:
+    return {
+        team: load_group_policy(folder / f"{team}.pt", group=role_groups(TASK)[team], expected_task=TASK)
+        for team in TEAMS
+    }
+
+
+# ---------------------------------------------------------------------------- the game
+def robotarium_constants(n_robots: int) -> dict:
+    """The simulator's arena and timing, from an rps Robotarium (not shown)."""
+    import rps.robotarium as robotarium
+
+    robots = robotarium.Robotarium(
+        number_of_robots=n_robots,
+        show_figure=False,
+        sim_in_real_time=False,
+        initial_conditions=np.zeros((3, n_robots)),
+    )
+    x, y, width, height = robots.boundaries
+    return {
+        "boundary_points": [x, x + width, y, y + height],
+        "time_step": robots.time_step,
+        "robot_diameter": robots.robot_diameter,
+    }
+
+
+def arena_map(
+    boundary_points, bound: float, fastest: float, dt: float, time_step: float
+) -> Tuple[ArenaMap, int]:
+    """The training arena [-bound, bound]^2 onto the rectangle the boundary certificate allows
+    (the arena is centred on 0), and the iterations per action that keep the fastest agent
+    under the certificate's speed limit."""
+    x0, x1, y0, y1 = boundary_points
+    margin = BARRIER["safety_radius"] / 2
+    scale = (((x1 - x0) / 2 - margin) / bound, ((y1 - y0) / 2 - margin) / bound)
+    steps_per_action = math.ceil(max(scale) * fastest / BARRIER["magnitude_limit"] * dt / time_step)
+    return ArenaMap(scale, steps_per_action * time_step / dt, bound), steps_per_action
+
+
+def game_config(policies: Dict[str, LoadedPolicy], episodes: int, seed: int, steps: int):
+    """The game shared by all episodes, and each episode's (obstacles, initial points) in the
+    training frame: the initial states ``evaluation.play`` uses for these episodes (the same
+    task config, number of environments and seed; its rollout starts with this reset)."""
+    policy = policies["pursuer"]
+    task = task_config_registry[policy.task_name].get_task(policy.task_config)
+    env = task.get_env_fun(num_envs=episodes, continuous_actions=True, seed=seed, device="cpu")()
+    env.reset()
+    vmas_env = env._env  # torchrl's VmasEnv keeps the VMAS environment there
+    world, scenario = vmas_env.world, vmas_env.scenario
+    agents = torch.stack([agent.state.pos for agent in world.agents], dim=1).numpy().copy()
+    obstacles = torch.stack([obstacle.state.pos for obstacle in world.landmarks], dim=1).numpy().copy()
+    groups = role_groups(TASK)
+    teams = {team: [a for a in world.agents if a.name.startswith(groups[team])] for team in TEAMS}
+    # VMAS exposes no getters for the world's drag and substeps.
+    dynamics = {
+        team: {
+            "u_multiplier": float(members[0].u_multiplier),
+            "max_speed": float(members[0].max_speed),
+            "mass": float(members[0].mass),
+            "drag": float(members[0].drag if members[0].drag is not None else world._drag),
+            "dt": float(world.dt),
+            "substeps": int(world._substeps),
+        }
+        for team, members in teams.items()
+    }
+    n_robots = len(world.agents)
+    constants = robotarium_constants(n_robots)
+    arena, steps_per_action = arena_map(
+        constants["boundary_points"],
+        float(world.x_semidim),
+        max(d["max_speed"] for d in dynamics.values()),
+        float(world.dt),
+        constants["time_step"],
+    )
+    game = {
+        "format": "benchmarl-gaingain/robotarium/1",
+        "n_pursuers": len(teams["pursuer"]),
+        "arena": {
+            "scale": list(arena.scale),
+            "time_dilation": arena.time_dilation,
+            "training_bound": arena.training_bound,
+        },
+        "steps_per_action": steps_per_action,
+        "policy_steps": steps,
+        "iterations": steps * steps_per_action,
+        "dynamics": dynamics,
+        "observation_radius": float(scenario.observation_radius),
+        "catch_radius": float(scenario.catch_radius),
+        "obstacle_radius": float(world.landmarks[0].shape.radius),
+        "barrier": dict(BARRIER),
+        "projection_distance": PROJECTION_DISTANCE,
+        "angular_velocity_limit": ANGULAR_VELOCITY_LIMIT,
+        **constants,
+    }
+    env.close()
+    return game, list(zip(obstacles, agents))
+
+
+def separate(
+    points: np.ndarray, min_distance: float, half_extent: np.ndarray, rounds: int = 200
+) -> np.ndarray:
+    """Moves points [N, 2] apart pairwise until all are >= min_distance apart, inside the box."""
+    points = points.copy()
+    for _ in range(rounds):
+        moved = False
+        for i, j in itertools.combinations(range(len(points)), 2):
+            offset = points[j] - points[i]
+            distance = np.linalg.norm(offset)
+            if distance < min_distance - 1e-9:
+                direction = offset / distance if distance > 0 else np.array([1.0, 0.0])
+                # A little more than half the gap each: where the box clips one point, the
+                # gap still halves every round and closes in a few dozen rounds.
+                push = ((min_distance - distance) / 2 + 1e-6) * direction
+                points[i] -= push
+                points[j] += push
+                moved = True
+        points = np.clip(points, -half_extent, half_extent)
+        if not moved:
+            return points
+    raise RuntimeError(
+        f"could not place {len(points)} robots {min_distance} m apart in a box of half-extent {half_extent}"
+    )
+
+
+def episode_game(
+    game: dict, obstacles: np.ndarray, starts: np.ndarray, rng: np.random.Generator
+) -> Tuple[dict, float]:
+    """One episode's game: VMAS's obstacles, and its agents as the robots' control points,
+    moved apart where two would start inside the certificate's safety distance (VMAS lets
+    agents spawn overlapping). Headings are random, so the spacing also leaves room for each
+    robot's centre, projection_distance behind its point. Returns the game and the largest move (m)."""
+    arena = ArenaMap.from_config(game["arena"])
+    wanted = arena.to_physical(starts)
+    spacing = game["barrier"]["safety_radius"] + START_CLEARANCE + 2 * game["projection_distance"]
+    points = separate(wanted, spacing, arena.half_extent())
+    heading = rng.uniform(-math.pi, math.pi, len(points))
+    centres = points - game["projection_distance"] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    episode = {
+        **game,
+        "obstacles": obstacles.tolist(),
+        "initial_conditions": np.concatenate([centres.T, heading[None]]).tolist(),
+    }
+    return episode, float(np.linalg.norm(points - wanted, axis=-1).max())
+
+
+def controller_for(game: dict, arrays: Dict[str, Dict[str, np.ndarray]]) -> GameController:
+    return GameController.from_config(game, NumpyPolicy(arrays["pursuer"]), NumpyPolicy(arrays["evader"]))
+
+
+# ---------------------------------------------------------------------------- metrics
+def episode_metrics(game: dict, trace: Trace) -> dict:
+    arena = ArenaMap.from_config(game["arena"])
+    n_pursuers = game["n_pursuers"]
+    points = np.swapaxes(trace.points, 1, 2)  # [iterations + 1, N, 2]
+    centres = np.swapaxes(trace.poses[:, :2], 1, 2)
+    # The states after each policy step, as VMAS counts catches on them.
+    after_steps = points[game["steps_per_action"] :: game["steps_per_action"]]
+
+    def catches(positions, radius):
+        tensor = torch.from_numpy(positions)
+        return int(cumulative_catches(tensor[:, :n_pursuers], tensor[:, n_pursuers:], catch_radius=radius))
+
+    changed = trace.command_change > INTERVENTION_TOL  # [iterations, N]
+    at_wall = (arena.half_extent() - np.abs(points[:-1])).min(axis=-1) < WALL_GAP
+    pairs = np.array(list(itertools.combinations(range(points.shape[1]), 2)))
+    centre_distance = np.linalg.norm(centres[:, pairs[:, 0]] - centres[:, pairs[:, 1]], axis=-1)
+    x0, x1, y0, y1 = game["boundary_points"]
+    x, y = centres[..., 0], centres[..., 1]
+    outside = (x < x0) | (x > x1) | (y < y0) | (y > y1)
+    training = arena.to_training(points)
+    obstacle_distance = np.linalg.norm(training[:, :, None] - np.asarray(game["obstacles"]), axis=-1)
+    return {
+        "robotarium_catches": catches(arena.to_training(after_steps), game["catch_radius"]),
+        "robotarium_contacts": catches(after_steps, CONTACT_RADIUS),
+        "min_distance_m": float(centre_distance.min()),
+        "barrier_interventions": int(changed.any(axis=-1).sum()),
+        "wall_interventions": int((changed.any(axis=-1) & (at_wall | ~changed).all(axis=-1)).sum()),
+        "iterations": len(trace.command_change),
+        "max_command_change": float(trace.command_change.max()),
+        "collision_iterations": int((centre_distance <= game["robot_diameter"]).any(axis=-1).sum()),
+        "boundary_iterations": int(outside.any(axis=-1).sum()),
+        "obstacle_incursions": int((obstacle_distance < game["obstacle_radius"]).sum()),
+    }
+
+
+# ---------------------------------------------------------------------------- figures
+def _draw(ax, game: dict, trace: Trace, iteration: int) -> None:
+    import matplotlib.patches as patches
+
+    arena = ArenaMap.from_config(game["arena"])
+    x0, x1, y0, y1 = game["boundary_points"]
+    ax.clear()
+    ax.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, color="k"))
+    half = arena.half_extent()
+    ax.add_patch(
+        patches.Rectangle(-half, *(2 * half), fill=False, color="0.6", linestyle="--", linewidth=0.8)
+    )
+    radius = game["obstacle_radius"]
+    for centre in arena.to_physical(np.asarray(game["obstacles"])):
+        ax.add_patch(patches.Ellipse(centre, *(2 * radius * np.asarray(arena.scale)), color="0.2"))
+    poses = trace.poses[: iteration + 1]
+    for robot in range(poses.shape[2]):
+        colour = "tab:red" if robot < game["n_pursuers"] else "tab:green"
+        ax.plot(poses[:, 0, robot], poses[:, 1, robot], color=colour, linewidth=0.8, alpha=0.6)
+        x, y, theta = poses[-1, :, robot]
+        ax.add_patch(patches.Circle((x, y), game["robot_diameter"] / 2, color=colour))
+        ax.plot([x, x + 0.09 * np.cos(theta)], [y, y + 0.09 * np.sin(theta)], color="k", linewidth=1)
+    ax.set_xlim(x0 - 0.05, x1 + 0.05)
+    ax.set_ylim(y0 - 0.05, y1 + 0.05)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    ax.set_title(f"t = {iteration * game['time_step']:.0f} s", fontsize=9)
+
+
+def snapshot_figure(game: dict, trace: Trace, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    last = len(trace.command_change)
+    fig, axes = plt.subplots(2, 2, figsize=(8, 5.4))
+    for ax, fraction in zip(axes.flat, (0, 1 / 3, 2 / 3, 1)):
+        _draw(ax, game, trace, round(fraction * last))
+    fig.suptitle("rps simulator: pursuers (red) vs evaders (green), obstacles (black), trails", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def animation(game: dict, trace: Trace, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    frames = range(0, len(trace.command_change) + 1, game["steps_per_action"])  # one frame per policy step
+    fig, ax = plt.subplots(figsize=(4.8, 3.2))
+    movie = FuncAnimation(fig, lambda i: _draw(ax, game, trace, i), frames=frames)
+    movie.save(path, writer=PillowWriter(fps=10), dpi=80)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------- commands
+def _versions() -> dict:
+    found = package_versions()
+    for name in ("robotarium-python-simulator", "cvxopt", "matplotlib", "pillow"):
+        try:
+            found[name] = version(name)
+        except PackageNotFoundError:
+            found[name] = None
+    return found
+
+
+def _with_steps(policy: LoadedPolicy, steps: int) -> LoadedPolicy:
+    return dataclasses.replace(policy, task_config={**policy.task_config, "max_steps": steps})
+
+
+def run(
+    policies_dir: Path,
+    episodes: int,
+    seed: int,
+    steps: int | None = None,
+    out: Path = RESULTS,
+    command: str | None = None,
+) -> pd.DataFrame:
+    """Both teams' policies in VMAS (``evaluation.play``) and in rps on the same episodes;
+    ``command`` is recorded in summary.json (default: this call)."""
+    loaded = load_team_policies(Path(policies_dir))
+    if steps is not None:
+        loaded = {team: _with_steps(policy, steps) for team, policy in loaded.items()}
+    steps = loaded["pursuer"].task_config["max_steps"]
+    vmas_catches = play(loaded["pursuer"], loaded["evader"], episodes=episodes, seed=seed)
+    game, starts = game_config(loaded, episodes, seed, steps)
+    arrays = {team: policy_arrays(policy.policy, str(policy.source)) for team, policy in loaded.items()}
+    rng = np.random.default_rng(seed)
+    rows = []
+    for episode, (obstacles, start) in enumerate(starts):
+        episode_setup, shift = episode_game(game, obstacles, start, rng)
+        trace = robotarium_loop(episode_setup, controller_for(episode_setup, arrays), show_figure=False).run(
+            episode_setup["iterations"]
+        )
+        rows.append(
+            {
+                "episode": episode,
+                "vmas_catches": int(vmas_catches[episode]),
+                **episode_metrics(episode_setup, trace),
+                "start_shift_m": shift,
+            }
+        )
+        if episode == 0:
+            first = episode_setup, trace
+    table = pd.DataFrame(rows)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "episodes.csv", index=False)
+    snapshot_figure(*first, out / "snapshots.png")
+    animation(*first, out / "episode0.gif")
+    summary = {
+        "command": command
+        or f"{__name__}.run({str(policies_dir)!r}, episodes={episodes}, seed={seed}, steps={steps})",
+        "seed": seed,
+        "episodes": episodes,
+        "policy_steps": steps,
+        "policies": {team: {"file": str(p.source), "frames": p.frames} for team, p in loaded.items()},
+        "game": game,
+        "intervention_tol": INTERVENTION_TOL,
+        "wall_gap": WALL_GAP,
+        "contact_radius": CONTACT_RADIUS,
+        "means": table.drop(columns="episode").mean().to_dict(),
+        "versions": _versions(),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return table
+
+
+def export_submission(policies_dir: Path, out: Path, seed: int = 0) -> Path:
+    """A Robotarium submission folder: main.py, numpy_policy.py, the team weights and game.json
+    (the obstacles and initial conditions of ``run(policies_dir, episodes=1, seed=seed)``)."""
+    loaded = load_team_policies(Path(policies_dir))
+    game, starts = game_config(loaded, 1, seed, loaded["pursuer"].task_config["max_steps"])
+    episode, _ = episode_game(game, *starts[0], np.random.default_rng(seed))
+    out.mkdir(parents=True, exist_ok=True)
+    for team, policy in loaded.items():
+        np.savez(out / f"{team}.npz", **policy_arrays(policy.policy, str(policy.source)))
+    episode["source"] = {team: {"file": str(p.source), "frames": p.frames} for team, p in loaded.items()}
+    (out / GAME_FILE).write_text(json.dumps(episode, indent=2))
+    shutil.copyfile(numpy_policy.__file__, out / "numpy_policy.py")
+    shutil.copyfile(TEMPLATE / "main.py", out / "main.py")
+    return out
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--policies", type=Path, required=True, help="folder with pursuer.pt and evader.pt")
+    parser.add_argument(
+        "--episodes", type=int, default=None, help=f"episodes (default 10; {QUICK_EPISODES} with --quick)"
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--quick", action="store_true", help=f"{QUICK_STEPS} policy steps per episode instead of the task's"
+    )
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--export", type=Path, default=None, help="write a Robotarium submission folder here (no evaluation)"
+    )
+    args = parser.parse_args(argv)
+    if args.export is not None:
+        print(f"wrote {export_submission(args.policies, args.export, args.seed)}")
+        return
+    episodes = args.episodes or (QUICK_EPISODES if args.quick else 10)
+    arguments = argv if argv is not None else sys.argv[1:]
+    command = " ".join(["python -m", __spec__.name if __spec__ else __name__, *arguments])
+    table = run(args.policies, episodes, args.seed, QUICK_STEPS if args.quick else None, args.out, command)
+    print(table.to_string(index=False))
+    print(f"wrote {args.out}/episodes.csv, summary.json, snapshots.png, episode0.gif")
+
+
+if __name__ == "__main__":
+    main()

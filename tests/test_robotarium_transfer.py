@@ -1,0 +1,232 @@
+"""Transfer to the Robotarium: the numpy forward pass equals the torch policy, the game's
+observation and VMAS's point-mass step are reproduced, the arena map round-trips, the exported
+submission runs headless without torch, and the evaluation writes its results."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from benchmarl.algorithms import MappoConfig
+from benchmarl.environments import task_config_registry
+from benchmarl.experiment import Experiment
+from benchmarl.models import MlpConfig
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.policy_io import export_group_policies
+from benchmarl_gaingain.transfer import robotarium
+from benchmarl_gaingain.transfer.numpy_policy import (
+    ACTIVATIONS,
+    ArenaMap,
+    NumpyPolicy,
+    observations,
+    TeamDynamics,
+)
+from test_plugin import tiny_experiment_config
+
+TASK = "gaingain/simple_tag_3v3"
+
+
+def experiment_for(tmp_path, share_params=True, comm_radius=None) -> Experiment:
+    task = task_config_registry[TASK].get_from_yaml()
+    task.config["max_steps"] = 5
+    model = AttentionGainConfig.get_from_yaml()
+    model.comm_radius = comm_radius
+    config = tiny_experiment_config(tmp_path)
+    config.share_policy_params = share_params
+    return Experiment(
+        task=task,
+        algorithm_config=MappoConfig.get_from_yaml(),
+        model_config=model,
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=0,
+        config=config,
+    )
+
+
+def random_observations(rng, batch, n_agents, n_obstacles=2, n_others=5):
+    """The 33-dim format: own velocity and position, obstacle offsets, then per other agent
+    offset, velocity and a 0/1 visibility flag (the whole block zero when the flag is 0)."""
+    shape = (batch, n_agents, 2)
+    own = np.concatenate([rng.uniform(-1.3, 1.3, shape), rng.uniform(-1, 1, shape)], -1)
+    obstacles = rng.uniform(-2, 2, (batch, n_agents, 2 * n_obstacles))
+    flags = rng.integers(0, 2, (batch, n_agents, n_others, 1)).astype(float)
+    others = (batch, n_agents, n_others, 2)
+    blocks = np.concatenate([rng.uniform(-1, 1, others), rng.uniform(-1.3, 1.3, others), flags], -1) * flags
+    return np.concatenate([own, obstacles, blocks.reshape(batch, n_agents, -1)], -1)
+
+
+@pytest.mark.parametrize(
+    "share_params, comm_radius",
+    [(True, None), (False, 0.6)],
+    ids=["shared-all-neighbours", "per-agent-radius"],
+)
+def test_numpy_forward_pass_matches_torch_policy(tmp_path, share_params, comm_radius):
+    experiment = experiment_for(tmp_path, share_params, comm_radius)
+    generator = torch.Generator().manual_seed(1)
+    rng = np.random.default_rng(0)
+    for group, policy in experiment.group_policies.items():
+        with torch.no_grad():  # trained-looking weights: larger than the initialisation
+            for parameter in policy.parameters():
+                parameter.add_(0.5 * torch.randn(parameter.shape, generator=generator))
+        obs = random_observations(rng, 256, 3)
+        assert obs.shape[-1] == 33
+        td = TensorDict({(group, "observation"): torch.tensor(obs, dtype=torch.float32)}, batch_size=[256])
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            policy(td)
+        ours = NumpyPolicy(robotarium.policy_arrays(policy, group))
+        obs32 = obs.astype(np.float32)  # what the torch policy saw
+        assert np.abs(ours.loc(obs32) - td[group, "loc"].numpy()).max() <= 1e-5
+        assert np.abs(ours(obs32) - td[group, "action"].numpy()).max() <= 1e-5
+        assert np.abs(td[group, "action"].numpy()).max() > 0.5  # not a trivially small action
+
+
+@pytest.mark.parametrize("name", sorted(ACTIVATIONS))
+def test_numpy_activations_match_torch(name):
+    x = torch.linspace(-6, 6, 101, dtype=torch.float64)
+    assert np.allclose(ACTIVATIONS[name](x.numpy()), getattr(torch.nn, name)()(x).numpy(), atol=1e-12)
+
+
+@pytest.fixture
+def vmas_env():
+    task = task_config_registry[TASK].get_from_yaml()
+    env = task.get_env_fun(num_envs=1, continuous_actions=True, seed=0, device="cpu")()
+    env.reset()
+    yield env._env
+    env.close()
+
+
+def test_observations_match_the_scenario(vmas_env):
+    rng = np.random.default_rng(3)
+    world = vmas_env.world
+    positions, velocities = rng.uniform(-1, 1, (6, 2)), rng.uniform(-1, 1, (6, 2))
+    obstacles = rng.uniform(-0.9, 0.9, (2, 2))
+    for agent, p, v in zip(world.agents, positions, velocities):
+        agent.set_pos(torch.tensor(p[None], dtype=torch.float32), batch_index=None)
+        agent.set_vel(torch.tensor(v[None], dtype=torch.float32), batch_index=None)
+    for obstacle, p in zip(world.landmarks, obstacles):
+        obstacle.set_pos(torch.tensor(p[None], dtype=torch.float32), batch_index=None)
+    expected = torch.cat([vmas_env.scenario.observation(agent) for agent in world.agents]).numpy()
+    state = lambda x: x.astype(np.float32).astype(np.float64)  # noqa: E731  (VMAS holds float32)
+    ours = observations(state(positions), state(velocities), state(obstacles), 3, 1.0)
+    assert ours.shape == (6, 33)
+    assert np.abs(ours - expected).max() < 1e-6
+    assert 0 < ours[:, 12::5].sum() < 30  # some agents hidden, some seen
+
+
+def test_team_dynamics_reproduce_a_vmas_step(vmas_env):
+    world = vmas_env.world
+    grid = np.array([[-0.6, -0.4], [0.0, -0.4], [0.6, -0.4], [-0.6, 0.4], [0.0, 0.4], [0.6, 0.4]])
+    start = np.random.default_rng(4).uniform(-0.5, 0.5, (6, 2))
+    start[0] = [0.8, 0.8]  # with action [1, 1], faster than max_speed: the clamp acts
+    actions = np.array([[1.0, 1.0], [-0.3, 0.2], [0.0, -1.0], [1.0, -1.0], [0.5, 0.1], [-0.2, 0.9]])
+    for agent, p, v in zip(world.agents, grid, start):
+        agent.set_pos(torch.tensor(p[None], dtype=torch.float32), batch_index=None)
+        agent.set_vel(torch.tensor(v[None], dtype=torch.float32), batch_index=None)
+    for obstacle, p in zip(world.landmarks, ([0.9, 0.9], [-0.9, 0.9])):
+        obstacle.set_pos(torch.tensor([p], dtype=torch.float32), batch_index=None)
+    vmas_env.step([torch.tensor(a[None], dtype=torch.float32) for a in actions])
+    moved = np.stack([agent.state.vel[0].numpy() for agent in world.agents])
+    for rows, agent in ((slice(0, 3), world.agents[0]), (slice(3, 6), world.agents[3])):
+        dynamics = TeamDynamics(
+            agent.u_multiplier, agent.max_speed, agent.mass, world._drag, world.dt, world._substeps
+        )
+        assert np.abs(dynamics.next_velocity(start[rows], actions[rows]) - moved[rows]).max() < 1e-5
+    assert np.isclose(np.linalg.norm(moved[0]), world.agents[0].max_speed, atol=1e-5)
+
+
+def test_arena_map_round_trips_and_fits_the_certificate():
+    arena, steps = robotarium.arena_map(
+        [-1.6, 1.6, -1.0, 1.0], bound=1.0, fastest=1.3, dt=0.1, time_step=0.033
+    )
+    assert np.allclose(arena.scale, (1.515, 0.915)) and steps == 30
+    assert np.isclose(arena.time_dilation, 9.9)
+    rng = np.random.default_rng(5)
+    p, v = rng.uniform(-1, 1, (50, 2)), rng.uniform(-1.3, 1.3, (50, 2))
+    assert np.allclose(arena.to_training(arena.to_physical(p)), p)
+    assert np.allclose(arena.velocity_to_training(arena.velocity_to_physical(v)), v)
+    assert np.allclose(arena.to_physical(np.array([1.0, 1.0])), [1.6 - 0.085, 1.0 - 0.085])
+    fastest = arena.velocity_to_physical(np.array([1.3, 0.0]))
+    assert 0.19 < np.linalg.norm(fastest) <= robotarium.BARRIER["magnitude_limit"]
+    assert isinstance(arena, ArenaMap)
+
+
+def test_separate_spreads_overlapping_starts():
+    # coincident points, and a pair whose push the box clips
+    points = np.array([[0.0, 0.0], [0.05, 0.0], [0.05, 0.0], [1.5, 0.9], [-1.42, -0.77], [-1.36, -0.79]])
+    half = np.array([1.515, 0.915])
+    spread = robotarium.separate(points, 0.29, half)
+    distances = np.linalg.norm(spread[:, None] - spread[None], axis=-1)[np.triu_indices(len(points), 1)]
+    assert distances.min() >= 0.29 - 1e-9 and (np.abs(spread) <= half).all()
+    assert np.allclose(spread[3], points[3])
+
+
+@pytest.fixture(scope="module")
+def policy_folder(tmp_path_factory):
+    experiment = experiment_for(tmp_path_factory.mktemp("run"))
+    return export_group_policies(experiment, tmp_path_factory.mktemp("policies"))["pursuer"].parent
+
+
+def test_episodes_start_where_play_starts(policy_folder):
+    pytest.importorskip("rps")
+    loaded = robotarium.load_team_policies(policy_folder)
+    _, starts = robotarium.game_config(loaded, 3, seed=2, steps=5)
+    task = task_config_registry[TASK].get_task(loaded["pursuer"].task_config)
+    env = task.get_env_fun(num_envs=3, continuous_actions=True, seed=2, device="cpu")()
+    rollout = env.rollout(max_steps=1, break_when_any_done=False)  # index 0 holds the reset state
+    first = torch.cat([rollout[team, "observation"][:, 0, :, 2:4] for team in ("pursuer", "evader")], dim=1)
+    assert np.array_equal(np.stack([points for _, points in starts]), first.numpy())
+
+
+# Imports the submission must not make: it runs on the Robotarium with numpy and rps only.
+NO_TORCH = """
+import runpy, sys
+class Forbidden:
+    def find_spec(self, name, path=None, target=None):
+        top = name.split(".")[0]
+        if top in {"torch", "benchmarl", "benchmarl_gaingain", "torchrl", "tensordict", "vmas"}:
+            raise ImportError("the submission imported " + name)
+sys.meta_path.insert(0, Forbidden())
+runpy.run_path("main.py", run_name="__main__")
+print("torch" in sys.modules)
+"""
+
+
+def test_exported_submission_runs_headless_without_torch(policy_folder, tmp_path):
+    pytest.importorskip("rps")
+    folder = robotarium.export_submission(policy_folder, tmp_path / "submission")
+    files = sorted(p.name for p in folder.iterdir())
+    assert files == ["evader.npz", "game.json", "main.py", "numpy_policy.py", "pursuer.npz"]
+    game = json.loads((folder / "game.json").read_text())
+    assert np.array(game["initial_conditions"]).shape == (3, 6) and game["iterations"] == 5 * 30
+    done = subprocess.run(
+        [sys.executable, "-c", NO_TORCH, "--headless", "--iterations", "35"],
+        cwd=folder,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "DEBUG OUTPUT" in done.stdout and done.stdout.strip().endswith("False")
+
+
+def test_run_writes_csv_json_and_figures(policy_folder, tmp_path):
+    pytest.importorskip("rps")
+    table = robotarium.run(policy_folder, episodes=2, seed=0, steps=3, out=tmp_path)
+    assert len(table) == 2 and (table["iterations"] == 90).all()
+    saved = pd.read_csv(tmp_path / "episodes.csv")
+    for column in ("vmas_catches", "robotarium_catches", "min_distance_m", "barrier_interventions"):
+        assert column in saved
+    assert (saved["min_distance_m"] > 0).all()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["seed"] == 0 and summary["episodes"] == 2 and summary["versions"]["benchmarl"]
+    assert "benchmarl_gaingain.transfer.robotarium" in summary["command"]
+    for name in ("snapshots.png", "episode0.gif"):
+        assert (tmp_path / name).stat().st_size > 0
