@@ -57,7 +57,16 @@ class TeamState(Transform):
         return observation_spec
 
 
-class GainGainClass(VmasClass):
+class ScenarioObjectClass(VmasClass):
+    """BenchMARL's VmasClass with one of this package's scenario objects in place of a VMAS
+    scenario name; subclasses say which scenario and which keyword arguments VMAS gets."""
+
+    def make_scenario(self):
+        return SCENARIOS[self.name.lower()]()
+
+    def vmas_kwargs(self) -> dict:
+        return copy.deepcopy(self.config)
+
     def get_env_fun(
         self,
         num_envs: int,
@@ -65,22 +74,38 @@ class GainGainClass(VmasClass):
         seed: Optional[int],
         device: DEVICE_TYPING,
     ) -> Callable[[], EnvBase]:
-        config = copy.deepcopy(self.config)
-        # The scenario ends the game at its own horizon (a true termination, not a time-out),
-        # so VMAS gets no max_steps of its own.
-        horizon = config.pop("max_steps")
-        scenario_class = SCENARIOS[self.name.lower()]
+        kwargs = self.vmas_kwargs()
         return lambda: VmasEnv(
-            scenario=scenario_class(),
+            scenario=self.make_scenario(),
             num_envs=num_envs,
             continuous_actions=continuous_actions,
             seed=seed,
             device=device,
             categorical_actions=True,
             clamp_actions=True,
-            horizon=horizon,
-            **config,
+            **kwargs,
         )
+
+    @staticmethod
+    def env_name() -> str:
+        return "gaingain"
+
+
+class PackageTask(Task):
+    """Base of this package's task enums; configs in ``conf/task/gaingain/<name>.yaml``."""
+
+    def get_from_yaml(self, path: Optional[str] = None) -> ScenarioObjectClass:
+        return super().get_from_yaml(str(path or CONF / f"{self.name.lower()}.yaml"))
+
+
+class GainGainClass(ScenarioObjectClass):
+    """Tasks whose scenario ends the game at its own horizon (a true termination, not a
+    time-out, so VMAS gets no max_steps) and that give critics a global ``state``."""
+
+    def vmas_kwargs(self) -> dict:
+        kwargs = super().vmas_kwargs()
+        kwargs["horizon"] = kwargs.pop("max_steps")
+        return kwargs
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
         (group,) = self.group_map(env)
@@ -108,22 +133,14 @@ class GainGainClass(VmasClass):
         # The agents' bodies carry no game state, so a VMAS frame would show nothing.
         return False
 
-    @staticmethod
-    def env_name() -> str:
-        return "gaingain"
 
 
-class GainGainTask(Task):
-    """Enum of this package's tasks; configs in ``conf/task/gaingain/<name>.yaml``."""
-
+class GainGainTask(PackageTask):
     LQR_GAME = None
 
     @staticmethod
     def associated_class():
         return GainGainClass
-
-    def get_from_yaml(self, path: Optional[str] = None) -> GainGainClass:
-        return super().get_from_yaml(str(path or CONF / f"{self.name.lower()}.yaml"))
 
 
 TASKS = {f"{GainGainTask.env_name()}/{task.name.lower()}": task for task in GainGainTask}

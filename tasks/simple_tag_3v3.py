@@ -47,21 +47,16 @@ from a rollout without re-simulating.
 
 from __future__ import annotations
 
-import copy
-import importlib.resources
-from typing import Callable, Dict, Optional
+from typing import Dict
 
 import torch
-from benchmarl.environments import Task, VmasClass
-from benchmarl.utils import DEVICE_TYPING
 from torch import Tensor
-from torchrl.envs import EnvBase
-from torchrl.envs.libs.vmas import VmasEnv
 from vmas.scenarios.mpe.simple_tag import Scenario as SimpleTagScenario
 from vmas.simulator.core import Agent, Landmark, Sphere
 from vmas.simulator.utils import Color
 
-CONF = importlib.resources.files("benchmarl_gaingain.conf") / "task" / "gaingain"
+from benchmarl_gaingain.tasks.registry import PackageTask, ScenarioObjectClass
+
 
 # simple_tag options that would change the observation; this scenario's layout is fixed.
 _OBSERVATION_OPTIONS = ("observe_same_team", "observe_pos", "observe_vel")
@@ -142,35 +137,14 @@ class SimpleTag3v3Scenario(SimpleTagScenario):
         return {"pos": agent.state.pos}
 
 
-class SimpleTag3v3Class(VmasClass):
-    """VmasClass with this package's scenario object in place of a VMAS scenario name;
-    the yaml's ``max_steps`` stays VMAS's time-out, the rest are scenario options."""
+class SimpleTag3v3Class(ScenarioObjectClass):
+    """The yaml's ``max_steps`` stays VMAS's time-out, the rest are scenario options."""
 
-    def get_env_fun(
-        self,
-        num_envs: int,
-        continuous_actions: bool,
-        seed: Optional[int],
-        device: DEVICE_TYPING,
-    ) -> Callable[[], EnvBase]:
-        config = copy.deepcopy(self.config)
-        return lambda: VmasEnv(
-            scenario=SimpleTag3v3Scenario(),
-            num_envs=num_envs,
-            continuous_actions=continuous_actions,
-            seed=seed,
-            device=device,
-            categorical_actions=True,
-            clamp_actions=True,
-            **config,
-        )
-
-    @staticmethod
-    def env_name() -> str:
-        return "gaingain"
+    def make_scenario(self) -> SimpleTag3v3Scenario:
+        return SimpleTag3v3Scenario()
 
 
-class SimpleTag3v3Task(Task):
+class SimpleTag3v3Task(PackageTask):
     """``gaingain/simple_tag_3v3``; config in ``conf/task/gaingain/simple_tag_3v3.yaml``."""
 
     SIMPLE_TAG_3V3 = None
@@ -178,6 +152,3 @@ class SimpleTag3v3Task(Task):
     @staticmethod
     def associated_class():
         return SimpleTag3v3Class
-
-    def get_from_yaml(self, path: Optional[str] = None) -> SimpleTag3v3Class:
-        return super().get_from_yaml(str(path or CONF / f"{self.name.lower()}.yaml"))

@@ -62,27 +62,21 @@ radius d_prox / 2 (two discs touch at d_prox), moved to the game state after eve
 
 from __future__ import annotations
 
-import copy
-import importlib.resources
 import math
-from typing import Callable, Optional, Sequence
+from typing import Sequence
 
 import torch
-from benchmarl.environments import Task
-from benchmarl.utils import DEVICE_TYPING
 from torch import Tensor
 from torchrl.envs import EnvBase, StepCounter, Transform
-from torchrl.envs.libs.vmas import VmasEnv
 from vmas.simulator.core import Agent, Sphere, World
 from vmas.simulator.dynamics.static import Static
 from vmas.simulator.scenario import BaseScenario
 from vmas.simulator.utils import Color
 
 from benchmarl_gaingain.baselines.dp_ilqr import DTYPE, NavigationProblem, random_instance, unicycle_step
-from benchmarl_gaingain.tasks.registry import GainGainClass, STEP_COUNT, TeamState
+from benchmarl_gaingain.tasks.registry import GainGainClass, PackageTask, STEP_COUNT, TeamState
 
 GROUP = "robots"
-CONFIG_PATH = importlib.resources.files("benchmarl_gaingain.conf") / "task" / "gaingain" / "unicycle_navigation.yaml"
 
 
 def robot_names(n_agents: int) -> list[str]:
@@ -296,30 +290,13 @@ class UnicycleNavigationClass(GainGainClass):
     """The package's task class (specs with a global ``state``) for our scenario object, with every
     robot in the group ``robots``."""
 
-    def get_env_fun(
-        self,
-        num_envs: int,
-        continuous_actions: bool,
-        seed: Optional[int],
-        device: DEVICE_TYPING,
-    ) -> Callable[[], EnvBase]:
-        config = copy.deepcopy(self.config)
-        # The game ends at its horizon (a termination, as in the paper's finite game), so VMAS
-        # gets no max_steps of its own.
-        horizon = config.pop("max_steps")
-        group_map = {GROUP: robot_names(config["n_agents"])}
-        return lambda: VmasEnv(
-            scenario=UnicycleNavigationScenario(),
-            num_envs=num_envs,
-            continuous_actions=continuous_actions,
-            seed=seed,
-            device=device,
-            categorical_actions=True,
-            clamp_actions=True,
-            group_map=group_map,
-            horizon=horizon,
-            **config,
-        )
+    def make_scenario(self) -> "UnicycleNavigationScenario":
+        return UnicycleNavigationScenario()
+
+    def vmas_kwargs(self) -> dict:
+        kwargs = super().vmas_kwargs()
+        kwargs["group_map"] = {GROUP: robot_names(kwargs["n_agents"])}
+        return kwargs
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
         game_states = (GROUP, "info", "game_state")
@@ -329,7 +306,7 @@ class UnicycleNavigationClass(GainGainClass):
         return True  # the robots' bodies follow the game state
 
 
-class UnicycleNavigationTask(Task):
+class UnicycleNavigationTask(PackageTask):
     """``gaingain/unicycle_navigation``; config in ``conf/task/gaingain/unicycle_navigation.yaml``."""
 
     UNICYCLE_NAVIGATION = None
@@ -337,9 +314,6 @@ class UnicycleNavigationTask(Task):
     @staticmethod
     def associated_class():
         return UnicycleNavigationClass
-
-    def get_from_yaml(self, path: Optional[str] = None) -> UnicycleNavigationClass:
-        return super().get_from_yaml(str(path or CONFIG_PATH))
 
 
 TASK_NAME = f"{UnicycleNavigationTask.env_name()}/unicycle_navigation"

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from benchmarl.algorithms import IddpgConfig, IppoConfig, IqlConfig, IsacConfig, MaddpgConfig, MappoConfig, MasacConfig
+from benchmarl.algorithms import IddpgConfig, IppoConfig, IqlConfig, IsacConfig, MappoConfig, MasacConfig
 from benchmarl.environments import VmasTask
 from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models import MlpConfig, model_config_registry, SequenceModelConfig
