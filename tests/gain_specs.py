@@ -40,6 +40,8 @@ def make_model(
     **config,
 ):
     cfg = AttentionGainConfig.get_from_yaml()
+    # Behaviour tests need gains that depend on the tokens, not the all-zero initial gains.
+    cfg.zero_init_gains = False
     for key, value in config.items():
         setattr(cfg, key, value)
     cfg.__post_init__()

@@ -323,3 +323,11 @@ def test_compiled_forward_matches_eager():
     for batch in [(5,), (2, 3)]:
         obs = random_observation(model, batch=batch)
         torch.testing.assert_close(act(model, obs), model.feedback({"observation": obs}), rtol=1e-5, atol=1e-5)
+
+
+def test_default_initial_gains_are_zero():
+    model = simple_tag_model(out="logits", zero_init_gains=True)
+    loc, scale = act(model, random_observation(model, batch=(4,))).chunk(2, dim=-1)
+    assert torch.equal(loc, torch.zeros_like(loc)) and (scale != 0).any()
+    loc.sum().backward()
+    assert model.gain_net.layers[-1].output.weight.grad.abs().sum() > 0  # and they can learn

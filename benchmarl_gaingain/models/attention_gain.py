@@ -130,6 +130,7 @@ class AttentionGain(Model):
         token_layout: "auto", "simple_tag", "flat" or "structured" (see ``tokens.py``).
         position_slice: [start, stop) of the agent's position in its input (flat layout).
         compile: run the forward pass through ``torch.compile``.
+        zero_init_gains: initialise the last layer to zero, so that every gain starts at 0.
     """
 
     def __init__(
@@ -142,6 +143,7 @@ class AttentionGain(Model):
         token_layout: str,
         position_slice: Optional[Sequence[int]],
         compile: bool,
+        zero_init_gains: bool,
         **kwargs,
     ):
         super().__init__(**kwargs)
@@ -170,6 +172,12 @@ class AttentionGain(Model):
         self.gain_net = AttentionStack(
             n_param_sets, [*sizes, self.action_features * self.state_dim], **activations
         )
+        if zero_init_gains:
+            # Start from k^{l,p} = 0, i.e. u = 0: random initial gains of order one can
+            # destabilise the closed loop (the LQR game's first iterations cost ~500x zero control).
+            last = self.gain_net.layers[-1].output
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
         self.scale_net = (
             ScaleHead(n_param_sets, sizes[0], num_cells[-1], self.action_features, psi_class, self.device)
             if self.stochastic
@@ -359,6 +367,7 @@ class AttentionGainConfig(ModelConfig):
     token_layout: str = "auto"
     position_slice: Optional[Sequence[int]] = None
     compile: bool = False
+    zero_init_gains: bool = True
 
     def __post_init__(self):
         cells = list(self.num_cells) if isinstance(self.num_cells, Sequence) else None

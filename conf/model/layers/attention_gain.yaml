@@ -17,3 +17,6 @@ position_slice: null
 # torch.compile the forward pass: about 2x faster training steps on CPU after a one-off
 # compilation of about a minute per process.
 compile: false
+# Start every gain block at zero (u = 0) instead of a random gain: a stable closed loop at
+# iteration 0 whatever the dynamics.
+zero_init_gains: true
