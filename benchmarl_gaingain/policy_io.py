@@ -11,7 +11,7 @@ BenchMARL checkpoints load through the same function.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Dict, Optional
 
@@ -175,3 +175,23 @@ def _checkpoint_meta(path: Path, group: Optional[str]) -> Dict[str, Any]:
         "seed": experiment.seed,
         "state_dict": experiment.group_policies[group].state_dict(),
     }
+
+
+def untrained_like(trained: LoadedPolicy, seed: int) -> LoadedPolicy:
+    """The same architecture, task and algorithm with freshly initialised weights (frames 0):
+    the baseline that tells whether training did anything."""
+    experiment = Experiment(
+        task=trained.experiment.task,
+        algorithm_config=trained.experiment.algorithm_config,
+        model_config=trained.experiment.model_config,
+        critic_model_config=trained.experiment.critic_model_config,
+        seed=seed,
+        config=trained.experiment.config,
+    )
+    return replace(
+        trained,
+        frames=0,
+        policy=experiment.group_policies[trained.group],
+        experiment=experiment,
+        source=Path(f"untrained:{trained.source}"),
+    )

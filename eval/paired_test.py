@@ -28,7 +28,7 @@ import pandas as pd  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from benchmarl_gaingain.evaluation import compare, role_groups  # noqa: E402
-from benchmarl_gaingain.policy_io import load_group_policy  # noqa: E402
+from benchmarl_gaingain.policy_io import load_group_policy, untrained_like  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
@@ -97,6 +97,21 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path) -> pd.DataFrame:
     return table
 
 
+def run_against_untrained(folder: Path, episodes: int, seed: int, out: Path) -> pd.DataFrame:
+    """Each trained policy against an untrained copy of itself, in its role, facing the
+    trained opponent of the same architecture: is training better than random weights?"""
+    policies = load_folder(folder)
+    rows = []
+    for (architecture, role), trained in tqdm(sorted(policies.items()), desc=f"trained vs untrained {folder}"):
+        opponent = policies[architecture, "evader" if role == "pursuer" else "pursuer"]
+        comparison = compare(trained, untrained_like(trained, seed=seed + 1), opponent, role, episodes, seed)
+        rows.append({**comparison.to_row(), "challenged": f"untrained {architecture}", "trained_frames": trained.frames})
+    table = pd.DataFrame(rows)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "trained_vs_untrained.csv", index=False)
+    return table
+
+
 def plot(table: pd.DataFrame, path: Path, title: str) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     for ax, role in zip(axes, ("pursuer", "evader")):
@@ -129,6 +144,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("results/simple_tag"))
+    parser.add_argument(
+        "--against-untrained", action="store_true", help="also test each trained policy against untrained weights"
+    )
     args = parser.parse_args()
 
     single = (args.role, args.candidate, args.challenged, args.opponent)
@@ -148,6 +166,9 @@ def main() -> None:
         table = run_all(folder, args.episodes, args.seed, args.out / folder.name)
         print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "ci_low", "ci_high", "p_value", "rejected"]].to_string(index=False))
         print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected")
+        if args.against_untrained:
+            baseline = run_against_untrained(folder, args.episodes, args.seed, args.out / folder.name)
+            print(baseline[["role", "candidate", "challenged", "candidate_mean_catches", "challenged_mean_catches", "win_rate", "p_value", "rejected"]].to_string(index=False))
 
 
 if __name__ == "__main__":

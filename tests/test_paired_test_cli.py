@@ -62,3 +62,11 @@ def test_missing_architecture_is_named(policy_folder, tmp_path):
     (tmp_path / "attention_gain").mkdir()
     with pytest.raises(FileNotFoundError, match="architecture 'attention_gain'"):
         paired_test.load_folder(tmp_path)
+
+
+def test_trained_policies_against_untrained_copies(policy_folder, tmp_path):
+    paired_test = load_script()
+    table = paired_test.run_against_untrained(policy_folder, episodes=4, seed=0, out=tmp_path)
+    assert len(table) == 6  # 3 architectures x 2 roles
+    assert all(name.startswith("untrained ") for name in table["challenged"])
+    assert (tmp_path / "trained_vs_untrained.csv").exists()
