@@ -183,9 +183,9 @@ class AttentionGain(Model):
             if self.stochastic
             else None
         )
-        # Fusing the many small per-token ops roughly halves a training step on CPU, for a
-        # one-off compilation of about a minute per process; dynamic shapes because
-        # collection and training call the model with different batch sizes.
+        # Fusing the many small per-token ops halves an isolated forward+backward on CPU (not
+        # a whole BenchMARL iteration, see bench/); dynamic shapes because collection and
+        # training call the model with different batch sizes.
         self._feedback = torch.compile(self.feedback, dynamic=True) if compile else self.feedback
 
     # ------------------------------------------------------------------ construction checks
