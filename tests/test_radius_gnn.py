@@ -7,7 +7,7 @@ import pytest
 import torch
 from benchmarl.algorithms import MappoConfig
 from benchmarl.environments import task_config_registry
-from benchmarl.experiment import Experiment, ExperimentConfig
+from benchmarl.experiment import Experiment
 from benchmarl.models import MlpConfig, model_config_registry
 from tensordict import TensorDict
 from torch_geometric.nn.conv import GATv2Conv, GraphConv
@@ -16,6 +16,7 @@ from torchrl.data import Composite, Unbounded
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Task
 from gain_specs import group_spec
+from test_plugin import tiny_experiment_config
 
 GROUP, N_AGENTS, OBS_SIZE = "pursuer", 3, 33
 ACTIONS = Composite({GROUP: Composite({"action": Unbounded(shape=(N_AGENTS, 2))}, shape=(N_AGENTS,))})
@@ -231,29 +232,12 @@ def test_hydra_composes_radius_gnn_on_the_3v3_task(registered):
     assert task.config["catch_radius"] == 0.125 and task.config["max_steps"] == 100
 
 
-TINY = dict(
-    max_n_iters=1,
-    max_n_frames=None,
-    on_policy_collected_frames_per_batch=100,
-    on_policy_n_envs_per_worker=2,
-    on_policy_n_minibatch_iters=1,
-    on_policy_minibatch_size=50,
-    evaluation=False,
-    loggers=[],
-    checkpoint_at_end=False,
-    create_json=False,
-)
-
-
 @pytest.mark.parametrize(
     "actor, critic", [("radius_gnn", "mlp"), ("mlp", "mlp"), ("radius_gnn", "radius_gnn")]
 )
 def test_one_mappo_iteration_on_the_3v3_task(tmp_path, actor, critic):
     configs = {"radius_gnn": RadiusGnnConfig.get_from_yaml, "mlp": MlpConfig.get_from_yaml}
-    experiment_config = ExperimentConfig.get_from_yaml()
-    for key, value in TINY.items():
-        setattr(experiment_config, key, value)
-    experiment_config.save_folder = str(tmp_path)
+    experiment_config = tiny_experiment_config(tmp_path)
     with pytest.warns(UserWarning, match="TaskConfig python dataclass not found"):
         task = SimpleTag3v3Task.SIMPLE_TAG_3V3.get_from_yaml()
     experiment = Experiment(
