@@ -2,6 +2,7 @@
 observation and VMAS's point-mass step are reproduced, the arena map round-trips, the exported
 submission runs headless without torch, and the evaluation writes its results."""
 
+import copy
 import json
 import os
 import subprocess
@@ -82,7 +83,12 @@ def test_numpy_forward_pass_matches_torch_policy(tmp_path, share_params, comm_ra
             policy(td)
         ours = NumpyPolicy(robotarium.policy_arrays(policy, group))
         obs32 = obs.astype(np.float32)  # what the torch policy saw
-        assert np.abs(ours.loc(obs32) - td[group, "loc"].numpy()).max() <= 1e-5
+        # The mean unbounded by tanh reaches |loc| ~ 8 here, where float32 rounding alone is
+        # ~1e-5: compare it with the same policy run in float64, the numpy pass's precision.
+        td64 = TensorDict({(group, "observation"): torch.tensor(obs32, dtype=torch.float64)}, batch_size=[256])
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            copy.deepcopy(policy).double()(td64)
+        assert np.abs(ours.loc(obs32) - td64[group, "loc"].numpy()).max() <= 1e-5
         assert np.abs(ours(obs32) - td[group, "action"].numpy()).max() <= 1e-5
         assert np.abs(td[group, "action"].numpy()).max() > 0.5  # not a trivially small action
 
