@@ -3,14 +3,12 @@
 import pytest
 import torch
 from benchmarl.algorithms import MappoConfig
-from benchmarl.environments import VmasTask
-from benchmarl.experiment import Experiment
 from benchmarl.models import MlpConfig
 
 from benchmarl_gaingain.evaluation import compare, play
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
-from test_plugin import tiny_experiment_config
+from test_plugin import tiny_simple_tag_run
 
 
 @pytest.fixture(scope="module")
@@ -18,17 +16,9 @@ def policies(tmp_path_factory):
     files = {}
     for name, model in (("attention_gain", AttentionGainConfig), ("mlp", MlpConfig)):
         tmp = tmp_path_factory.mktemp(name)
-        task = VmasTask.SIMPLE_TAG.get_from_yaml()
-        task.config["max_steps"] = 25
-        experiment = Experiment(
-            task=task,
-            algorithm_config=MappoConfig.get_from_yaml(),
-            model_config=model.get_from_yaml(),
-            critic_model_config=MlpConfig.get_from_yaml(),
-            seed=1,
-            config=tiny_experiment_config(tmp),
+        experiment = tiny_simple_tag_run(
+            tmp, MappoConfig.get_from_yaml(), model.get_from_yaml(), MlpConfig.get_from_yaml(), seed=1, max_steps=25
         )
-        experiment.run()
         exported = export_group_policies(experiment, tmp / "policies")
         files[name] = {group: load_group_policy(path, scratch=tmp) for group, path in exported.items()}
     return files

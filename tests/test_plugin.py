@@ -128,6 +128,22 @@ def test_benchmarl_run_trains_and_checkpoint_reloads(tmp_path, algorithm):
     assert isinstance(experiment.model_config, AttentionGainConfig)
 
 
+def tiny_simple_tag_run(tmp_path, algorithm, model, critic, seed=0, max_steps=20, config=None) -> Experiment:
+    """One tiny training iteration on vmas/simple_tag with the given configs."""
+    task = VmasTask.SIMPLE_TAG.get_from_yaml()
+    task.config["max_steps"] = max_steps
+    experiment = Experiment(
+        task=task,
+        algorithm_config=algorithm,
+        model_config=model,
+        critic_model_config=critic,
+        seed=seed,
+        config=config or tiny_experiment_config(tmp_path),
+    )
+    experiment.run()
+    return experiment
+
+
 def tiny_experiment_config(tmp_path) -> ExperimentConfig:
     config = ExperimentConfig.get_from_yaml()
     for key, value in TINY_EXPERIMENT.items():
@@ -141,32 +157,15 @@ def tiny_experiment_config(tmp_path) -> ExperimentConfig:
     "algorithm", [IppoConfig, IddpgConfig, MasacConfig, IsacConfig, IqlConfig], ids=lambda c: c.__name__
 )
 def test_other_algorithms_train_with_attention_gain_actor_and_critic(tmp_path, algorithm):
-    task = VmasTask.SIMPLE_TAG.get_from_yaml()
-    task.config["max_steps"] = 20
-    experiment = Experiment(
-        task=task,
-        algorithm_config=algorithm.get_from_yaml(),
-        model_config=AttentionGainConfig.get_from_yaml(),
-        critic_model_config=AttentionGainConfig.get_from_yaml(),
-        seed=0,
-        config=tiny_experiment_config(tmp_path),
+    experiment = tiny_simple_tag_run(
+        tmp_path, algorithm.get_from_yaml(), AttentionGainConfig.get_from_yaml(), AttentionGainConfig.get_from_yaml()
     )
-    experiment.run()
     assert experiment.n_iters_performed == 1
 
 
 def test_sequence_with_attention_gain_first_trains(tmp_path):
-    task = VmasTask.SIMPLE_TAG.get_from_yaml()
-    task.config["max_steps"] = 20
-    experiment = Experiment(
-        task=task,
-        algorithm_config=MappoConfig.get_from_yaml(),
-        model_config=SequenceModelConfig(
-            model_configs=[AttentionGainConfig.get_from_yaml(), MlpConfig.get_from_yaml()], intermediate_sizes=[8]
-        ),
-        critic_model_config=MlpConfig.get_from_yaml(),
-        seed=0,
-        config=tiny_experiment_config(tmp_path),
+    sequence = SequenceModelConfig(
+        model_configs=[AttentionGainConfig.get_from_yaml(), MlpConfig.get_from_yaml()], intermediate_sizes=[8]
     )
-    experiment.run()
+    experiment = tiny_simple_tag_run(tmp_path, MappoConfig.get_from_yaml(), sequence, MlpConfig.get_from_yaml())
     assert experiment.n_iters_performed == 1

@@ -3,15 +3,13 @@
 import pytest
 import torch
 from benchmarl.algorithms import MaddpgConfig, MappoConfig
-from benchmarl.environments import VmasTask
-from benchmarl.experiment import Experiment
 from benchmarl.models import MlpConfig
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
-from test_plugin import tiny_experiment_config
+from test_plugin import tiny_experiment_config, tiny_simple_tag_run
 
 
 @pytest.fixture(scope="module", params=[MappoConfig, MaddpgConfig], ids=["mappo", "maddpg"])
@@ -19,17 +17,9 @@ def trained(request, tmp_path_factory):
     tmp = tmp_path_factory.mktemp(request.param.__name__)
     config = tiny_experiment_config(tmp)
     config.checkpoint_at_end = True
-    task = VmasTask.SIMPLE_TAG.get_from_yaml()
-    task.config["max_steps"] = 20
-    experiment = Experiment(
-        task=task,
-        algorithm_config=request.param.get_from_yaml(),
-        model_config=AttentionGainConfig.get_from_yaml(),
-        critic_model_config=MlpConfig.get_from_yaml(),
-        seed=3,
-        config=config,
+    experiment = tiny_simple_tag_run(
+        tmp, request.param.get_from_yaml(), AttentionGainConfig.get_from_yaml(), MlpConfig.get_from_yaml(), seed=3, config=config
     )
-    experiment.run()
     return experiment, export_group_policies(experiment, tmp / "policies")
 
 
