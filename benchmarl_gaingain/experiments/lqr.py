@@ -93,7 +93,7 @@ class Settings:
     # The same at every scale:
     zo_step_size: float = 0.1
     zo_smoothing_radius: float = 0.05
-    lr: float = 5e-4
+    lr: float = 5e-3  # 60-iteration probes on the known graph: cost 0.158 at 5e-3, 0.162 at 2e-3
     lmbda: float = 0.95
     scale_mapping: str = "biased_softplus_0.05_0.0001"  # initial scale 0.05, floor 1e-4
 
