@@ -11,12 +11,18 @@ from benchmarl.models import model_config_registry
 
 from benchmarl_gaingain.models.attention_gain import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
+from benchmarl_gaingain.tasks.perimeter_defence import TASKS as PERIMETER_TASKS
 from benchmarl_gaingain.tasks.registry import TASKS as STRUCTURED_TASKS
 from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Task
 from benchmarl_gaingain.tasks.unicycle_navigation import TASKS as NAVIGATION_TASKS
 
 MODEL_CONFIGS = {"attention_gain": AttentionGainConfig, "radius_gnn": RadiusGnnConfig}
-TASKS = {**STRUCTURED_TASKS, **NAVIGATION_TASKS, "gaingain/simple_tag_3v3": SimpleTag3v3Task.SIMPLE_TAG_3V3}
+TASKS = {
+    **STRUCTURED_TASKS,
+    **NAVIGATION_TASKS,
+    **PERIMETER_TASKS,
+    "gaingain/simple_tag_3v3": SimpleTag3v3Task.SIMPLE_TAG_3V3,
+}
 
 
 def register() -> None:
