@@ -22,7 +22,9 @@ from typing import Dict, Optional, Sequence, Tuple
 import torch
 from torch import Tensor
 
-LAYOUTS = ("auto", "simple_tag", "pursuit_evasion", "flat", "structured")
+from benchmarl_gaingain.tasks.perimeter_defence import ROLES as PERIMETER_ROLES, team_role
+
+LAYOUTS = ("auto", "simple_tag", "pursuit_evasion", "perimeter_defence", "flat", "structured")
 
 # Input names read by the structured layout (our own scenarios emit them as a dict observation).
 OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK = "own_state", "neighbour_states", "neighbour_mask"
@@ -193,6 +195,34 @@ class PursuitEvasionLayout(EntityLayout):
         super().__init__(obs_size, rows, types, flags)
 
 
+class PerimeterDefenceLayout(EntityLayout):
+    """This package's ``perimeter_defence`` observations (``tasks/perimeter_defence.py``), any
+    2 to 6 teams: [own vel (2), own pos (2), then per other agent in world order (the groups in
+    spec order, which is the task's team order): relative position (2), velocity (2), flag (1)].
+    An agent's type is "teammate" (same group) or its team's role, read from the group name."""
+
+    name = "perimeter_defence"
+    TYPES = ("self", "teammate", *PERIMETER_ROLES)
+
+    def __init__(self, obs_size: int, group: str, group_sizes: Dict[str, int]):
+        if group not in group_sizes:
+            raise ValueError(f"token_layout='perimeter_defence': model group {group!r} not in groups {list(group_sizes)}")
+        types = [0]
+        for other, size in group_sizes.items():
+            code = 1 if other == group else self.TYPES.index(team_role(other))
+            types += [code] * (size - (other == group))
+        n_others = len(types) - 1
+        if obs_size != 4 + 5 * n_others:
+            raise ValueError(
+                f"token_layout='perimeter_defence': group {group!r} observation has size {obs_size}, "
+                f"expected 4 + 5*{n_others} (other agents' position, velocity, flag) for groups {group_sizes}"
+            )
+        always = obs_size + 1  # a padded 1: the agent itself is always visible
+        rows = [[2, 3, 0, 1]] + [list(range(4 + 5 * j, 8 + 5 * j)) for j in range(n_others)]
+        flags = [always] + [8 + 5 * j for j in range(n_others)]
+        super().__init__(obs_size, rows, types, flags)
+
+
 class StructuredLayout:
     """Layout of this package's own scenarios, which observe
     ``own_state`` [X], ``neighbour_states`` [P, X] and ``neighbour_mask`` [P] (True = neighbour).
@@ -262,4 +292,6 @@ def append_extra_tokens(tokens: Tokens, extras: Sequence[Tensor]) -> Tokens:
 ENTITY_LAYOUTS = {
     SimpleTagLayout.name: (SimpleTagLayout, ("adversary", "agent")),
     PursuitEvasionLayout.name: (PursuitEvasionLayout, ("pursuer", "evader")),
+    # auto picks it for the default teams; other team sets name token_layout=perimeter_defence.
+    PerimeterDefenceLayout.name: (PerimeterDefenceLayout, PERIMETER_ROLES),
 }
