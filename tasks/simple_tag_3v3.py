@@ -43,11 +43,21 @@ other-agent blocks are pursuer_1, pursuer_2, evader_0, evader_1, evader_2 (start
 ``info`` of every agent: ``pos``, its absolute position, so an evaluation can count catches
 (distances between BenchMARL's ``(pursuer, "info", "pos")`` and ``(evader, "info", "pos")``)
 from a rollout without re-simulating.
+
+Robustness options (``tasks/disruptions.py``; both off by default, leaving the game above as it
+is): ``link_failure_probability`` p drops the link of each pursuer/evader pair independently
+per environment at every step, and a dropped link looks exactly like an agent out of range in
+both agents' observations (block zero, flag 0); ``team_changes``, e.g.
+``{"pursuer": [[0, 2], [50, 3]]}``, keeps only the first ``n_active`` agents of a team in play
+from each listed step on: the others are hidden from everyone (as out of range), see no one,
+do not move (parked outside the arena, actions zeroed) and never catch or get caught.
+``teammate_flag_indices`` gives, for a graph model, where an agent's flags for its teammates are.
 """
 
 from __future__ import annotations
 
-from typing import Dict
+import math
+from typing import Dict, List, Mapping, Optional, Sequence
 
 import torch
 from torch import Tensor
@@ -55,11 +65,23 @@ from vmas.scenarios.mpe.simple_tag import Scenario as SimpleTagScenario
 from vmas.simulator.core import Agent, Landmark, Sphere
 from vmas.simulator.utils import Color
 
+from benchmarl_gaingain.tasks.disruptions import Disruptions
 from benchmarl_gaingain.tasks.registry import PackageTask, ScenarioObjectClass
 
 
 # simple_tag options that would change the observation; this scenario's layout is fixed.
 _OBSERVATION_OPTIONS = ("observe_same_team", "observe_pos", "observe_vel")
+TEAMS = ("pursuer", "evader")  # world order
+
+
+def teammate_flag_indices(group: str, num_pursuers: int = 3, num_evaders: int = 3, num_obstacles: int = 2) -> List[int]:
+    """Indices, in an agent's observation, of its visibility flags for its teammates, teammates in
+    group order with the agent itself skipped (the same list for every agent of the group)."""
+    if group not in TEAMS:
+        raise ValueError(f"simple_tag_3v3 has groups {TEAMS}, got {group!r}")
+    size, first_block = (num_pursuers, 0) if group == "pursuer" else (num_evaders, num_pursuers)
+    blocks_start = 4 + 2 * num_obstacles
+    return [blocks_start + 5 * (first_block + j) + 4 for j in range(size - 1)]
 
 
 class SimpleTag3v3Scenario(SimpleTagScenario):
@@ -73,6 +95,8 @@ class SimpleTag3v3Scenario(SimpleTagScenario):
         obstacle_radius: float = 0.2,
         observation_radius: float = 1.0,
         catch_radius: float = 0.125,
+        link_failure_probability: float = 0.0,
+        team_changes: Optional[Mapping[str, Sequence[Sequence[int]]]] = None,
         **kwargs,
     ):
         fixed = sorted(set(kwargs) & set(_OBSERVATION_OPTIONS))
@@ -112,12 +136,31 @@ class SimpleTag3v3Scenario(SimpleTagScenario):
                     color=Color.BLACK,
                 )
             )
+        self.disruptions = Disruptions(
+            world,
+            ["pursuer" if agent.adversary else "evader" for agent in world.agents],
+            link_failure_probability=link_failure_probability,
+            team_changes=team_changes,
+            # beyond the arena's diagonal plus the observation radius, so nothing parked is observed
+            parking_distance=2 * math.sqrt(2) * self.bound + 2 * observation_radius,
+        )
         return world
+
+    def reset_world_at(self, env_index: Optional[int] = None):
+        super().reset_world_at(env_index)
+        self.disruptions.reset(env_index)
+
+    def process_action(self, agent: Agent):
+        self.disruptions.process_action(agent)
+
+    def post_step(self):
+        self.disruptions.post_step()
 
     def is_collision(self, agent1: Agent, agent2: Agent) -> Tensor:
         """A catch: distance <= catch_radius (simple_tag: < the sum of the body radii)."""
         distance = torch.linalg.vector_norm(agent1.state.pos - agent2.state.pos, dim=-1)
-        return distance <= self.catch_radius
+        in_play = self.disruptions.is_active(agent1) & self.disruptions.is_active(agent2)
+        return (distance <= self.catch_radius) & in_play
 
     def observation(self, agent: Agent) -> Tensor:
         others = [other for other in self.world.agents if other is not agent]
@@ -127,7 +170,8 @@ class SimpleTag3v3Scenario(SimpleTagScenario):
             [torch.zeros_like(other.state.vel) if other.adversary else other.state.vel for other in others],
             dim=-2,
         )
-        visible = torch.linalg.vector_norm(relative, dim=-1, keepdim=True) <= self.observation_radius
+        in_range = torch.linalg.vector_norm(relative, dim=-1) <= self.observation_radius
+        visible = (in_range & self.disruptions.sees(agent, others)).unsqueeze(-1)
         block = torch.cat([relative, velocity, torch.ones_like(relative[..., :1])], dim=-1)
         seen = torch.where(visible, block, 0.0)
         obstacles = [obstacle.state.pos - agent.state.pos for obstacle in self.world.landmarks]

@@ -17,6 +17,15 @@ concatenated in ``in_keys`` order, as ``attention_gain``'s ``flat`` layout reads
 defines the graph: its positions stay in the node features and add no edge attributes, exactly
 like a task whose observation has no separate position key.
 
+Visibility flags. With ``edge_flag_indices`` (the indices, in the agent's input vector, of its
+flags for its teammates, in group order with the agent itself skipped), the edge j -> i is kept
+only where agent i's flag for j is set (> 0.5), on top of the radius. In ``gaingain/
+simple_tag_3v3`` a flag is 1 exactly within the 1 m observation radius, so the nominal graph is
+the radius graph, while a link the task drops (``link_failure_probability``) or an agent it
+takes out of play (``team_changes``) cuts the edge, as the other architectures' inputs lose that
+agent. ``set_edge_flag_indices`` switches it on for an already trained model (the flags add no
+parameters); ``tasks.simple_tag_3v3.teammate_flag_indices`` gives the indices.
+
 Feature encoder. BenchMARL's ``Gnn`` is one graph convolution from the inputs straight to the
 outputs. A ``model=sequence`` of ``mlp`` then ``gnn`` would give it an encoder, but the GNN layer
 of a sequence sees the MLP's features, not the observation, so it could not read the positions
@@ -97,6 +106,8 @@ class RadiusGnn(Gnn):
             graph when there is no ``position_key``.
         encoder_num_cells: widths of the node-wise MLP before the convolution; empty = none.
         encoder_activation_class: the encoder's activation, after every layer.
+        edge_flag_indices: where the agent's flags for its n_agents - 1 teammates are in its input
+            vector; None: the graph does not read flags.
     """
 
     def __init__(
@@ -106,9 +117,11 @@ class RadiusGnn(Gnn):
         encoder_activation_class: Type[nn.Module],
         gnn_class: Type[torch_geometric.nn.MessagePassing],
         gnn_kwargs: Optional[dict],
+        edge_flag_indices: Optional[Sequence[int]] = None,
         **kwargs,
     ):
         self.position_slice = None if position_slice is None else slice(*position_slice)
+        self.edge_flag_indices = None if edge_flag_indices is None else list(edge_flag_indices)
         self.conv_takes_edges = "edge_dim" in inspect.getfullargspec(gnn_class).args
         encoded_conv = functools.partial(
             EncodedConv,
@@ -137,6 +150,23 @@ class RadiusGnn(Gnn):
             raise ValueError(
                 f"radius_gnn position_slice=[{self.position_slice.start}, {self.position_slice.stop}] "
                 f"reaches past the input vector of size {size} (inputs {self.in_keys})"
+            )
+        self._check_edge_flag_indices()
+
+    def set_edge_flag_indices(self, indices: Optional[Sequence[int]]) -> None:
+        """Reads the graph's edges from these teammate flags from now on (None: stop)."""
+        self.edge_flag_indices = None if indices is None else list(indices)
+        self._check_edge_flag_indices()
+
+    def _check_edge_flag_indices(self) -> None:
+        indices = self.edge_flag_indices
+        if indices is None:
+            return
+        size = self._node_input_size()
+        if len(indices) != self.n_agents - 1 or not all(isinstance(i, int) and 0 <= i < size for i in indices):
+            raise ValueError(
+                f"radius_gnn edge_flag_indices={indices!r}: expected {self.n_agents - 1} indices (one per "
+                f"teammate) in [0, {size}) of the input vector (inputs {self.in_keys})"
             )
 
     def _node_input_size(self) -> int:
@@ -187,11 +217,17 @@ class RadiusGnn(Gnn):
         graph = _batch_from_dense_to_ptg(
             x=features, edge_index=self.edge_index, self_loops=self.self_loops, pos=pos, vel=vel
         )
+        receives = None  # [B * n, n]: row b * n + i, column j: agent i of batch element b hears agent j
         if self.edge_radius is not None:
-            self._detach_edges_beyond_radius(graph, positions)
+            receives = self._within_radius(positions)
+        if self.edge_flag_indices is not None:
+            flagged = self._flagged(features)
+            receives = flagged if receives is None else receives & flagged
+        if receives is not None:
+            self._cut_edges(graph, receives)
         return graph
 
-    def _detach_edges_beyond_radius(self, graph: torch_geometric.data.Batch, positions: Tensor):
+    def _within_radius(self, positions: Tensor) -> Tensor:
         n = self.n_agents
         # cdist's matrix-product form (used from 25 agents on) loses precision for close points;
         # the direct form keeps edges at the radius decided like the scenario's vector norms.
@@ -201,13 +237,25 @@ class RadiusGnn(Gnn):
             compute_mode="donot_use_mm_for_euclid_dist",
         )
         # Node b * n + i is agent i of batch element b, so row b * n + i of [B * n, n] holds its distances.
-        within = (distance <= self.edge_radius).view(-1, n)
+        return (distance <= self.edge_radius).view(-1, n)
+
+    def _flagged(self, features: Tensor) -> Tensor:
+        n = self.n_agents
+        flags = features[..., self.edge_flag_indices].reshape(-1, n, n - 1) > 0.5  # teammates, self skipped
+        # Column j of agent i's row is teammate j: flag j while j < i, flag j - 1 after i; i hears itself.
+        j = torch.arange(n, device=features.device)
+        skipped = (j.unsqueeze(0) - (j.unsqueeze(0) > j.unsqueeze(1)).long()).clamp(max=n - 2)  # [i, j]
+        heard = flags.gather(-1, skipped.expand(flags.shape[0], n, n)) if n > 1 else flags.new_ones(flags.shape[0], 1, 1)
+        return (heard | torch.eye(n, dtype=torch.bool, device=features.device)).view(-1, n)
+
+    def _cut_edges(self, graph: torch_geometric.data.Batch, receives: Tensor):
+        n = self.n_agents
         source, target = graph.edge_index
         # Dropping the edges would give data-dependent shapes, which torch.vmap (torchrl's GAE
         # runs the critic under it) rejects; they are rewired to a sink node appended after the
         # agents instead, whose output is discarded, so no agent receives their messages.
         sink = graph.x.shape[0]
-        graph.edge_index = torch.stack([source, torch.where(within[source, target % n], target, sink)])
+        graph.edge_index = torch.stack([source, torch.where(receives[target, source % n], target, sink)])
         graph.x = torch.cat([graph.x, graph.x.new_zeros(1, graph.x.shape[-1])])
 
 
@@ -219,6 +267,7 @@ class RadiusGnnConfig(GnnConfig):
     position_slice: Optional[Sequence[int]] = None
     encoder_num_cells: Sequence[int] = field(default_factory=lambda: [256, 256, 256])
     encoder_activation_class: Type[nn.Module] = nn.Tanh
+    edge_flag_indices: Optional[Sequence[int]] = None
 
     def __post_init__(self):
         if self.topology not in TOPOLOGIES:
@@ -251,6 +300,13 @@ class RadiusGnnConfig(GnnConfig):
             raise ValueError(
                 f"RadiusGnnConfig.edge_radius={self.edge_radius} needs the agents' positions: set "
                 "position_key (dict observations) or position_slice (flat ones), or edge_radius=None"
+            )
+        if self.edge_flag_indices is not None and any(
+            not isinstance(i, int) or i < 0 for i in self.edge_flag_indices
+        ):
+            raise ValueError(
+                f"RadiusGnnConfig.edge_flag_indices={self.edge_flag_indices!r}: expected a list of "
+                "non-negative ints (the agent's flags for its teammates) or None"
             )
         if any(not isinstance(c, int) or c <= 0 for c in self.encoder_num_cells):
             raise ValueError(

@@ -28,3 +28,8 @@ exclude_pos_from_node_features: false
 position_slice: [2, 4]
 velocity_key: null
 vel_features: 0
+
+# Indices, in the agent's observation, of its visibility flags for its teammates (group order,
+# itself skipped): an edge j -> i is kept only where agent i's flag for j is set. null: no flags.
+# gaingain/simple_tag_3v3: tasks.simple_tag_3v3.teammate_flag_indices(group).
+edge_flag_indices: null

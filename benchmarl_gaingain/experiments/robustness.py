@@ -1,0 +1,417 @@
+"""Robustness of an exported policy set to link failures and team-size changes (issue 7).
+
+    OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.robustness --policies policies/mappo \
+        [--episodes 200] [--seed 0] [--fixed-opponents attention_gain] [--quick] [--out results/robustness/mappo]
+
+``--policies`` holds ``<architecture>/<group>.pt`` for every architecture (``policy_io``), all
+trained on one task. Nothing is retrained: the trained teams play the task with its robustness
+options (``tasks/disruptions.py``):
+
+- link failures: every communication link down independently with probability p in
+  {0, 0.1, 0.3, 0.5} at every step (a dropped neighbour looks out of range);
+- team changes: one team shrinks or grows mid-episode (for a team of n: n -> n-1 and n -> 1 at
+  half time, n-1 -> n at half time), the agents out of play hidden and parked.
+
+Matches: every team played by one architecture (``role`` = all), and the task's varied team
+(Simple Tag: the pursuers) played by each architecture against ``--fixed-opponents``'s other
+teams (``role`` = that team). All episodes of a setting run as one batched VMAS rollout with
+deterministic actions and the same seed for every architecture, so the initial conditions and
+the link failures (``disruptions`` draws them independently of the policies) are the same.
+
+Each architecture sees the failures through its own inputs: ``attention_gain`` reads the
+observation's visibility flags (a hidden agent is no neighbour), the MLP gets the zeroed
+entries, and the GNN, whose graph comes from positions, is switched to read its edges from the
+same flags (``RadiusGnn.set_edge_flag_indices``; identical graph when nothing fails).
+Optionally, ``attention_gain`` plays with more agents than it was trained with (its parameters
+do not depend on the team size; MLP and GNN inputs do, so they have no such row).
+
+The game metric is a small per-task function (:data:`PROTOCOLS`): Simple Tag counts cumulative
+catches; a new task plugs in with its metric, its varied team and its GNN flag indices. Writes
+``link_failures.csv`` and ``team_changes.csv`` (mean metric per episode with a 95% Student-t
+interval over episodes), ``summary.json`` (command, seed, versions, how each architecture
+degrades) and ``robustness.png`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+import pandas as pd
+import torch
+from benchmarl.environments import task_config_registry
+from matplotlib.figure import Figure
+from scipy import stats as scipy_stats
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from benchmarl_gaingain.models.radius_gnn import RadiusGnn
+from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy
+from benchmarl_gaingain.stats import cumulative_catches
+from benchmarl_gaingain.tasks import simple_tag_3v3
+from benchmarl_gaingain.versions import package_versions
+
+LINK_FAILURE_PROBABILITIES = (0.0, 0.1, 0.3, 0.5)
+QUICK_LINK_FAILURE_PROBABILITIES = (0.0, 0.5)
+QUICK_MAX_STEPS = 20  # --quick is a smoke run: short episodes
+CONFIDENCE = 0.95
+ALL_TEAMS = "all"
+NO_CHANGE = "none"
+
+
+# ---------------------------------------------------------------------------------- tasks
+@dataclass(frozen=True)
+class TaskProtocol:
+    """What the experiment needs to know about one task.
+
+    metric: (rollout's "next" tensordict [episodes, steps], task config) -> [episodes] values.
+    varied_team: the team each architecture plays against the fixed opponents.
+    teammate_flag_indices: (group, task config) -> the GNN's edge flags for that group.
+    beyond_training: task overrides for a larger team than trained, or None.
+    """
+
+    metric_name: str
+    metric: Callable[[TensorDictBase, Mapping], torch.Tensor]
+    varied_team: str
+    teammate_flag_indices: Callable[[str, Mapping], List[int]]
+    beyond_training: Optional[Dict[str, int]] = field(default=None)
+
+
+def simple_tag_catches(after_step: TensorDictBase, task_config: Mapping) -> torch.Tensor:
+    # Agents out of play are parked far apart outside the arena, so positions alone count right.
+    return cumulative_catches(
+        after_step["pursuer", "info", "pos"],
+        after_step["evader", "info", "pos"],
+        catch_radius=task_config["catch_radius"],
+    )
+
+
+def simple_tag_flags(group: str, task_config: Mapping) -> List[int]:
+    return simple_tag_3v3.teammate_flag_indices(
+        group, task_config["num_pursuers"], task_config["num_evaders"], task_config["num_obstacles"]
+    )
+
+
+PROTOCOLS: Dict[str, TaskProtocol] = {
+    "gaingain/simple_tag_3v3": TaskProtocol(
+        metric_name="catches",
+        metric=simple_tag_catches,
+        varied_team="pursuer",
+        teammate_flag_indices=simple_tag_flags,
+        beyond_training={"num_pursuers": 5},
+    ),
+}
+
+
+def protocol_of(task_name: str) -> TaskProtocol:
+    if task_name not in PROTOCOLS:
+        raise ValueError(f"no robustness protocol for task {task_name!r}; known: {sorted(PROTOCOLS)}")
+    return PROTOCOLS[task_name]
+
+
+# ---------------------------------------------------------------------------------- policies
+@dataclass
+class PolicySet:
+    task_name: str
+    task_config: Dict
+    policies: Dict[Tuple[str, str], LoadedPolicy]  # (architecture, group)
+    architectures: List[str]
+    groups: List[str]  # in the task's group order
+
+
+def load_policy_set(
+    folder: Path,
+    scratch: Path,
+    task_overrides: Optional[Dict] = None,
+    only: Optional[Sequence[str]] = None,
+) -> PolicySet:
+    """Every ``<architecture>/<group>.pt`` under ``folder`` (``only`` these architectures), on
+    the task with ``task_overrides``; GNNs read their edges from flags."""
+    folder = Path(folder)
+    directories = sorted(d for d in folder.iterdir() if d.is_dir() and any(d.glob("*.pt"))) if folder.is_dir() else []
+    if only is not None:
+        directories = [d for d in directories if d.name in only]
+    if not directories:
+        raise FileNotFoundError(f"{folder} holds no <architecture>/<group>.pt policy files (architectures: {only or 'any'})")
+    policies = {}
+    for directory in directories:
+        for path in sorted(directory.glob("*.pt")):
+            policy = load_group_policy(path, task_overrides=task_overrides, scratch=scratch)
+            policies[directory.name, policy.group] = policy
+    tasks = {policy.task_name for policy in policies.values()}
+    if len(tasks) != 1:
+        raise ValueError(f"policies under {folder} come from different tasks: {sorted(tasks)}")
+    first = next(iter(policies.values()))
+    groups = list(first.experiment.group_map)
+    architectures = [d.name for d in directories]
+    for architecture in architectures:
+        missing = [g for g in groups if (architecture, g) not in policies]
+        if missing:
+            raise FileNotFoundError(f"{folder / architecture} has no policy for groups {missing} (groups: {groups})")
+    protocol = protocol_of(first.task_name)
+    for (architecture, group), policy in policies.items():
+        for module in policy.policy.modules():
+            if isinstance(module, RadiusGnn):
+                module.set_edge_flag_indices(protocol.teammate_flag_indices(group, policy.task_config))
+                policy.experiment.model_config.edge_flag_indices = module.edge_flag_indices
+    return PolicySet(first.task_name, dict(first.task_config), policies, architectures, groups)
+
+
+# ---------------------------------------------------------------------------------- games
+def play(policy_set: PolicySet, players: Mapping[str, str], overrides: Mapping, episodes: int, seed: int) -> np.ndarray:
+    """The task metric of ``episodes`` games, group g played by architecture ``players[g]``, on
+    the task with ``overrides`` (robustness options); [episodes]."""
+    task_config = {**policy_set.task_config, **overrides}
+    task = task_config_registry[policy_set.task_name].get_task(task_config)
+    env = task.get_env_fun(num_envs=episodes, continuous_actions=True, seed=seed, device="cpu")()
+    policy = TensorDictSequential(*(policy_set.policies[players[g], g].policy for g in policy_set.groups))
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        rollout = env.rollout(max_steps=task.max_steps(env), policy=policy, break_when_any_done=False)
+    env.close()
+    return protocol_of(policy_set.task_name).metric(rollout["next"], task_config).double().numpy()
+
+
+def confidence_interval(values: np.ndarray, confidence: float = CONFIDENCE) -> Tuple[float, float]:
+    """Student-t interval of the mean over episodes (a point when every episode agrees)."""
+    mean = float(np.mean(values))
+    if len(values) < 2:
+        return math.nan, math.nan
+    sem = float(scipy_stats.sem(values))
+    if sem == 0:
+        return mean, mean
+    low, high = scipy_stats.t.interval(confidence, len(values) - 1, loc=mean, scale=sem)
+    return float(low), float(high)
+
+
+def team_change_settings(team_sizes: Mapping[str, int], change_step: int, quick: bool) -> Dict[str, Dict]:
+    """Named ``team_changes`` options: for every team of n >= 2, n -> n-1 and n -> 1 at
+    ``change_step`` and n-1 -> n at it (quick: n -> n-1 only)."""
+    settings = {NO_CHANGE: {}}
+    for team, n in team_sizes.items():
+        if n < 2:
+            continue
+        settings[f"{team} {n}->{n - 1} @{change_step}"] = {team: [[change_step, n - 1]]}
+        if quick:
+            continue
+        settings[f"{team} {n - 1}->{n} @{change_step}"] = {team: [[0, n - 1], [change_step, n]]}
+        if n > 2:
+            settings[f"{team} {n}->1 @{change_step}"] = {team: [[change_step, 1]]}
+    return settings
+
+
+@dataclass
+class Match:
+    architecture: str
+    role: str  # the team(s) the architecture plays: ALL_TEAMS or one group
+    opponent: str  # the architecture of the other teams
+    players: Dict[str, str]
+
+
+def matches(policy_set: PolicySet, varied_team: str, fixed: str) -> List[Match]:
+    if fixed not in policy_set.architectures:
+        raise ValueError(f"--fixed-opponents {fixed!r} is not one of the architectures {policy_set.architectures}")
+    found = []
+    for architecture in policy_set.architectures:
+        found.append(Match(architecture, ALL_TEAMS, architecture, {g: architecture for g in policy_set.groups}))
+        players = {g: architecture if g == varied_team else fixed for g in policy_set.groups}
+        found.append(Match(architecture, varied_team, fixed, players))
+    return found
+
+
+class Evaluator:
+    """Plays each distinct (players, options) game once; rows repeat the cached result.
+    ``base_overrides`` apply to every game (--quick's shorter episodes)."""
+
+    def __init__(self, policy_set: PolicySet, episodes: int, seed: int, base_overrides: Mapping):
+        self.policy_set, self.episodes, self.seed = policy_set, episodes, seed
+        self.base_overrides = dict(base_overrides)
+        self.metric_name = protocol_of(policy_set.task_name).metric_name
+        self._played: Dict[str, np.ndarray] = {}
+
+    def row(self, match: Match, overrides: Mapping, **setting) -> Dict:
+        overrides = {**self.base_overrides, **overrides}
+        key = json.dumps([match.players, overrides], sort_keys=True)
+        if key not in self._played:
+            self._played[key] = play(self.policy_set, match.players, overrides, self.episodes, self.seed)
+        values = self._played[key]
+        low, high = confidence_interval(values)
+        return {
+            "task": self.policy_set.task_name,
+            "architecture": match.architecture,
+            "role": match.role,
+            "opponent": match.opponent,
+            **setting,
+            "metric": self.metric_name,
+            "mean": float(values.mean()),
+            "ci_low": low,
+            "ci_high": high,
+            "std": float(values.std(ddof=1)) if len(values) > 1 else math.nan,
+            "episodes": len(values),
+            "note": "",
+        }
+
+
+# ---------------------------------------------------------------------------------- experiment
+def run(
+    policies: Path, out: Path, episodes: int, seed: int, fixed_opponents: str, quick: bool
+) -> Tuple[pd.DataFrame, pd.DataFrame, Dict]:
+    started = time.perf_counter()
+    scratch = Path(tempfile.mkdtemp(prefix="robustness_"))
+    policy_set = load_policy_set(policies, scratch)
+    protocol = protocol_of(policy_set.task_name)
+    base_overrides = {"max_steps": QUICK_MAX_STEPS} if quick else {}
+    max_steps = base_overrides.get("max_steps", policy_set.task_config["max_steps"])
+    evaluator = Evaluator(policy_set, episodes, seed, base_overrides)
+    all_matches = matches(policy_set, protocol.varied_team, fixed_opponents)
+
+    probabilities = QUICK_LINK_FAILURE_PROBABILITIES if quick else LINK_FAILURE_PROBABILITIES
+    link_rows = [
+        evaluator.row(match, {"link_failure_probability": p}, link_failure_probability=p)
+        for match in all_matches
+        for p in probabilities
+    ]
+
+    any_policy = next(iter(policy_set.policies.values()))
+    team_sizes = {g: len(agents) for g, agents in any_policy.experiment.group_map.items()}
+    settings = team_change_settings(team_sizes, max_steps // 2, quick)
+    team_rows = [
+        evaluator.row(match, {"team_changes": changes}, setting=name, team_changes=json.dumps(changes))
+        for match in all_matches
+        for name, changes in settings.items()
+    ]
+    team_rows += beyond_training_rows(policies, scratch, protocol, episodes, seed, team_sizes, base_overrides)
+
+    link_table, team_table = pd.DataFrame(link_rows), pd.DataFrame(team_rows)
+    out.mkdir(parents=True, exist_ok=True)
+    link_table.to_csv(out / "link_failures.csv", index=False)
+    team_table.to_csv(out / "team_changes.csv", index=False)
+    summary = dict(
+        command=" ".join(["python -m benchmarl_gaingain.experiments.robustness", *sys.argv[1:]]),
+        policies=str(policies),
+        task=policy_set.task_name,
+        seed=seed,
+        episodes=episodes,
+        quick=quick,
+        max_steps=max_steps,
+        fixed_opponents=fixed_opponents,
+        varied_team=protocol.varied_team,
+        metric=protocol.metric_name,
+        confidence=CONFIDENCE,
+        interval="Student t over episodes",
+        link_failure_probabilities=list(probabilities),
+        team_change_settings=settings,
+        degradation=degradation(link_table, team_table),
+        seconds=time.perf_counter() - started,
+        versions=package_versions(),
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot(link_table, team_table, protocol, out / "robustness.png")
+    return link_table, team_table, summary
+
+
+def beyond_training_rows(
+    policies: Path,
+    scratch: Path,
+    protocol: TaskProtocol,
+    episodes: int,
+    seed: int,
+    team_sizes: Mapping[str, int],
+    base_overrides: Mapping,
+) -> List[Dict]:
+    """attention_gain with the task's larger team (same parameters), against its own teams."""
+    if protocol.beyond_training is None or not (Path(policies) / "attention_gain").is_dir():
+        return []
+    larger = load_policy_set(policies, scratch, task_overrides=protocol.beyond_training, only=["attention_gain"])
+    evaluator = Evaluator(larger, episodes, seed, base_overrides)
+    match = Match("attention_gain", ALL_TEAMS, "attention_gain", {g: "attention_gain" for g in larger.groups})
+    sizes = ", ".join(f"{key}={value}" for key, value in protocol.beyond_training.items())
+    row = evaluator.row(match, {}, setting=f"{sizes} (trained: {dict(team_sizes)})", team_changes="{}")
+    row["note"] = (
+        "beyond the trained team size, parameters unchanged; MLP and GNN cannot play it (their "
+        "input sizes are fixed by the trained team sizes)"
+    )
+    return [row]
+
+
+def degradation(link_table: pd.DataFrame, team_table: pd.DataFrame) -> Dict:
+    """Per architecture and role: the metric at the largest p and under each team change,
+    relative to nothing failing."""
+    result = {}
+    for (architecture, role), rows in link_table.groupby(["architecture", "role"], sort=False):
+        nominal = rows.loc[rows.link_failure_probability == 0, "mean"].iloc[0]
+        entry = {f"p={p:g}": value / nominal if nominal else math.nan
+                 for p, value in zip(rows.link_failure_probability, rows["mean"])}
+        changes = team_table[(team_table.architecture == architecture) & (team_table.role == role)]
+        entry.update({name: value / nominal if nominal else math.nan for name, value in zip(changes.setting, changes["mean"])})
+        result[f"{architecture} ({role})"] = {"nominal": nominal, "relative_to_nominal": entry}
+    return result
+
+
+LABELS = {"attention_gain": "ours (attention_gain)", "mlp": "MLP", "radius_gnn": "GNN"}
+
+
+def plot(link_table: pd.DataFrame, team_table: pd.DataFrame, protocol: TaskProtocol, path: Path) -> None:
+    roles = list(dict.fromkeys(link_table.role))
+    figure = Figure(figsize=(6 * len(roles), 9), layout="constrained")
+    axes = figure.subplots(2, len(roles), squeeze=False)
+    architectures = list(dict.fromkeys(link_table.architecture))
+    for column, role in enumerate(roles):
+        title = "every team one architecture" if role == ALL_TEAMS else (
+            f"{role}s vs {link_table[link_table.role == role].opponent.iloc[0]} opponents")
+        ax = axes[0, column]
+        for offset, architecture in enumerate(architectures):
+            rows = link_table[(link_table.role == role) & (link_table.architecture == architecture)]
+            x = rows.link_failure_probability + (offset - 1) * 0.006
+            ax.errorbar(x, rows["mean"], yerr=[rows["mean"] - rows.ci_low, rows.ci_high - rows["mean"]],
+                        marker="o", capsize=3, label=LABELS.get(architecture, architecture))
+        ax.set(xlabel="link failure probability p", ylabel=f"{protocol.metric_name} per episode", title=title)
+        ax.legend()
+        ax = axes[1, column]
+        rows = team_table[team_table.role == role]
+        settings = list(dict.fromkeys(rows.setting))
+        width = 0.8 / len(architectures)
+        for offset, architecture in enumerate(architectures):
+            own = rows[rows.architecture == architecture].set_index("setting").reindex(settings)
+            x = np.arange(len(settings)) + (offset - (len(architectures) - 1) / 2) * width
+            ax.bar(x, own["mean"], width, yerr=[own["mean"] - own.ci_low, own.ci_high - own["mean"]],
+                   capsize=2, label=LABELS.get(architecture, architecture))
+        ax.set_xticks(np.arange(len(settings)), settings, rotation=30, ha="right", fontsize=8)
+        ax.set(ylabel=f"{protocol.metric_name} per episode", title=f"team changes: {title}")
+        ax.legend(fontsize=8)
+    figure.suptitle(f"robustness, {CONFIDENCE:.0%} t intervals over episodes")
+    figure.savefig(path, dpi=120)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policies", type=Path, required=True, help="folder of <architecture>/<group>.pt")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per setting (default 200; --quick 8)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fixed-opponents", default="attention_gain",
+                        help="architecture of the teams the varied team plays against (Simple Tag: the evaders)")
+    parser.add_argument("--quick", action="store_true", help=f"p in {{0, 0.5}}, one team change per team, 8 episodes of {QUICK_MAX_STEPS} steps")
+    parser.add_argument("--out", type=Path, default=None, help="default results/robustness/<policies folder name>")
+    args = parser.parse_args(argv)
+    episodes = args.episodes if args.episodes is not None else (8 if args.quick else 200)
+    if episodes < 2:
+        raise SystemExit(f"--episodes must be >= 2 for a confidence interval, got {episodes}")
+    out = args.out or Path("results/robustness") / args.policies.name
+    link_table, team_table, summary = run(args.policies, out, episodes, args.seed, args.fixed_opponents, args.quick)
+    columns = ["architecture", "role", "mean", "ci_low", "ci_high"]
+    with pd.option_context("display.width", 200, "display.max_columns", 20):
+        print(link_table[columns[:2] + ["link_failure_probability"] + columns[2:]].to_string(index=False))
+        print(team_table[columns[:2] + ["setting"] + columns[2:]].to_string(index=False))
+    print(f"wrote {out} in {summary['seconds']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
