@@ -58,17 +58,18 @@ intercepted; defenders and patrollers: how many attackers it intercepted), ``det
 (attackers: 1 if detected; scouts: how many attackers it detected). Summing an attacker group's
 entries gives the game's breaches, interceptions and detections of the step.
 
-Robustness hooks (default off):
+Robustness options (``tasks/disruptions.py``, as in ``simple_tag_3v3``; both off by default):
 
 - ``link_failure_probability`` p: at every step (and reset) each unordered pair of agents' link
   is down independently per env with probability p; a down link looks exactly like an agent out
   of range in both observations (entries 0, flag 0), reports included, and a scout whose link to
   an attacker is down does not detect it.
-- ``team_changes``: group -> list of [step, n_active]; from that step (steps taken since reset)
-  only the first n_active agents of the group are active (all are before the first entry).
-  Inactive agents are observed by nobody and observe nobody, do not move (their action and
-  velocity are zeroed), and never count in breaches, interceptions or detections. An agent that
-  becomes active again continues from where it stopped.
+- ``team_changes``: group -> list of [step, n_active], e.g. ``{"defender": [[0, 3], [50, 2]]}``;
+  from that step (steps taken since reset) only the first n_active agents of the group are in
+  play (all are before the first entry). Agents out of play are observed by nobody and observe
+  nobody, do not move (actions zeroed, parked outside the arena), never count in breaches,
+  interceptions or detections, and are left out of the shaping and control terms.
+  ``teammate_flag_indices`` gives a graph model where an agent's flags for its teammates are.
 
 Randomness (spawns, respawns and link failures) is drawn in fixed-size batches every step, so two
 policies played on environments built with the same seed see the same random numbers: paired
@@ -91,6 +92,7 @@ from vmas.simulator.core import Agent, Sphere, World
 from vmas.simulator.scenario import BaseScenario
 from vmas.simulator.utils import Color
 
+from benchmarl_gaingain.tasks.disruptions import Disruptions
 from benchmarl_gaingain.tasks.registry import PackageTask, ScenarioObjectClass
 
 ROLES = ("attacker", "defender", "patroller", "scout")
@@ -191,32 +193,19 @@ def agent_names(teams: Dict[str, TeamSpec]) -> Dict[str, List[str]]:
     return {team: [f"{team}_{i}" for i in range(spec.n_agents)] for team, spec in teams.items()}
 
 
+def teammate_flag_indices(task_config: dict, group: str) -> List[int]:
+    """Indices, in an agent's observation, of its flags for its teammates, teammates in group
+    order with the agent itself skipped (the same list for every agent of the group)."""
+    teams = team_specs(task_config.get("teams"))
+    if group not in teams:
+        raise ValueError(f"perimeter_defence has groups {list(teams)}, got {group!r}")
+    first_block = sum(spec.n_agents for spec in list(teams.values())[: list(teams).index(group)])
+    return [4 + BLOCK * (first_block + j) + BLOCK - 1 for j in range(teams[group].n_agents - 1)]
+
+
 def pair_distances(pos: Tensor) -> Tensor:
     """[B, N, N] distances; vector norms, not cdist, so comparisons at a radius are exact."""
     return torch.linalg.vector_norm(pos.unsqueeze(-2) - pos.unsqueeze(-3), dim=-1)
-
-
-def _schedule(team_changes: Optional[dict], teams: Dict[str, TeamSpec]) -> Dict[str, tuple]:
-    """team_changes validated as {team: (steps [K], n_active [K])}, steps increasing."""
-    schedule = {}
-    for team, entries in (team_changes or {}).items():
-        if team not in teams:
-            raise ValueError(f"perimeter_defence team_changes names team {team!r}; teams: {list(teams)}")
-        entries = [list(entry) for entry in entries]
-        n_agents = teams[team].n_agents
-        for entry in entries:
-            if len(entry) != 2 or not all(isinstance(x, int) for x in entry) or entry[0] < 0 or not 0 <= entry[1] <= n_agents:
-                raise ValueError(
-                    f"perimeter_defence team_changes[{team!r}] entry {entry}: expected [step >= 0, "
-                    f"n_active in 0..{n_agents}] as ints"
-                )
-        steps = [step for step, _ in entries]
-        if steps != sorted(set(steps)):
-            raise ValueError(
-                f"perimeter_defence team_changes[{team!r}]={entries}: steps must be strictly increasing"
-            )
-        schedule[team] = (torch.tensor(steps), torch.tensor([n for _, n in entries]))
-    return schedule
 
 
 class PerimeterDefenceScenario(BaseScenario):
@@ -239,28 +228,21 @@ class PerimeterDefenceScenario(BaseScenario):
                 f"perimeter_defence radii must be > 0; got protected_radius={protected_radius}, "
                 f"arena_bound={arena_bound}, capture_radius={capture_radius}"
             )
-        if not 0.0 <= link_failure_probability <= 1.0:
-            raise ValueError(
-                f"perimeter_defence link_failure_probability={link_failure_probability!r}: expected a "
-                "probability in [0, 1]"
-            )
         self.teams = team_specs(teams)
         self.protected_radius = protected_radius
         self.capture_radius = capture_radius
-        self.link_failure_probability = link_failure_probability
-        self.schedule = _schedule(team_changes, self.teams)
         # VMAS shows at least +-viewer_zoom^2 around the origin.
         self.viewer_zoom = math.sqrt(arena_bound)
 
         world = World(batch_dim, device, dt=0.1, substeps=1, x_semidim=arena_bound, y_semidim=arena_bound)
         role_count = {role: 0 for role in ROLES}
-        team_of, rank = [], []
+        team_of = []
         for t, (team, names) in enumerate(agent_names(self.teams).items()):
             spec, role = self.teams[team], team_role(team)
             shade = 0.35 * role_count[role] / (1 + role_count[role])  # later teams of a role lighter
             role_count[role] += 1
             colour = tuple(c + (1 - c) * shade for c in ROLE_COLOURS[role])
-            for index, name in enumerate(names):
+            for name in names:
                 world.add_agent(
                     Agent(
                         name=name,
@@ -273,7 +255,6 @@ class PerimeterDefenceScenario(BaseScenario):
                     )
                 )
                 team_of.append(t)
-                rank.append(index)
         self.agent_index = {agent.name: i for i, agent in enumerate(world.agents)}
         self.agent_team = team_of
 
@@ -283,7 +264,6 @@ class PerimeterDefenceScenario(BaseScenario):
         specs = list(self.teams.values())
         roles = [team_role(team) for team in self.teams]
         self.team_of = per_agent(team_of, torch.long)  # [N]
-        self.rank = per_agent(rank, torch.long)  # index within its team
         self.team_members = torch.nn.functional.one_hot(self.team_of, len(specs)).T.bool()  # [T, N]
         agent_role = [roles[t] for t in team_of]
         self.is_attacker = per_agent([r == "attacker" for r in agent_role], torch.bool)
@@ -300,13 +280,20 @@ class PerimeterDefenceScenario(BaseScenario):
 
         n = len(world.agents)
         self.others = torch.arange(n, device=device).expand(n, -1)[~torch.eye(n, dtype=torch.bool, device=device)].view(n, n - 1)
-        zeros = lambda *shape, dtype=torch.float32: torch.zeros(batch_dim, *shape, dtype=dtype, device=device)  # noqa: E731
-        self.time = zeros(dtype=torch.long)
-        self.link_up = zeros(n, n, dtype=torch.bool)
+        zeros = lambda *shape: torch.zeros(batch_dim, *shape, device=device)  # noqa: E731
         self.effort = zeros(n)  # |u|^2 / u_range^2 of the last action
         self.events = {key: zeros(n) for key in ("breaches", "interceptions", "detections")}
         self.team_reward = zeros(len(specs))
         self._view = None
+        farthest = max(spec.sensing_radius for spec in specs)
+        self.disruptions = Disruptions(
+            world,
+            [list(self.teams)[t] for t in team_of],
+            link_failure_probability=link_failure_probability,
+            team_changes=team_changes,
+            # beyond the arena's diagonal plus any sensing radius, so nothing parked is observed
+            parking_distance=2 * math.sqrt(2) * arena_bound + 2 * farthest,
+        )
         return world
 
     # ------------------------------------------------------------------ game state
@@ -316,32 +303,12 @@ class PerimeterDefenceScenario(BaseScenario):
     def velocities(self) -> Tensor:
         return torch.stack([agent.state.vel for agent in self.world.agents], dim=1)
 
-    def active(self) -> Tensor:
-        """[B, N]: agents active at the current step count (``team_changes``)."""
-        active = torch.ones(self.time.shape[0], len(self.world.agents), dtype=torch.bool, device=self.world.device)
-        for team, (steps, counts) in self.schedule.items():
-            t = list(self.teams).index(team)
-            entry = (self.time.unsqueeze(-1) >= steps.to(self.time.device)).sum(-1) - 1  # [B]
-            n_active = torch.where(
-                entry >= 0, counts.to(self.time.device)[entry.clamp(min=0)], self.teams[team].n_agents
-            )
-            members = self.team_of == t
-            active = torch.where(members, self.rank < n_active.unsqueeze(-1), active)
-        return active
-
     def _spawn(self, batch: int) -> Tensor:
         """[batch, N, 2] fresh spawn positions for every agent (used for the agents that need one)."""
         n = len(self.world.agents)
         angle = 2 * math.pi * torch.rand(batch, n, device=self.world.device)
         radius = self.spawn_low + (self.spawn_high - self.spawn_low) * torch.rand(batch, n, device=self.world.device)
         return radius.unsqueeze(-1) * torch.stack((angle.cos(), angle.sin()), dim=-1)
-
-    def _sample_links(self, batch: int) -> Tensor:
-        """[batch, N, N] symmetric: True where the link is up this step."""
-        n = len(self.world.agents)
-        down = torch.rand(batch, n, n, device=self.world.device) < self.link_failure_probability
-        down = down.triu(diagonal=1)
-        return ~(down | down.transpose(-1, -2))
 
     def _place(self, pos: Tensor, vel: Optional[Tensor], env_index: Optional[int]) -> None:
         for i, agent in enumerate(self.world.agents):
@@ -351,29 +318,25 @@ class PerimeterDefenceScenario(BaseScenario):
 
     def reset_world_at(self, env_index: Optional[int] = None):
         envs = slice(None) if env_index is None else env_index
-        batch = self.time.shape[0]
-        spawn, links = self._spawn(batch), self._sample_links(batch)
+        spawn = self._spawn(self.world.batch_dim)
         self._place(spawn[envs], None, env_index)  # VMAS zeroed the velocities
-        self.time[envs] = 0
-        self.link_up[envs] = links[envs]
+        self.disruptions.reset(env_index)
         self.effort[envs] = 0.0
         for value in self.events.values():
             value[envs] = 0.0
         self.team_reward[envs] = 0.0
         self._view = None
 
+    def process_action(self, agent: Agent):
+        self.disruptions.process_action(agent)
+
     def pre_step(self):
-        # Inactive agents stand still: no force, no velocity (no collisions either).
-        active = self.active()
-        for i, agent in enumerate(self.world.agents):
-            agent.action.u = torch.where(active[:, i : i + 1], agent.action.u, 0.0)
-            agent.set_vel(torch.where(active[:, i : i + 1], agent.state.vel, 0.0), batch_index=None)
         u = torch.stack([agent.action.u for agent in self.world.agents], dim=1)
         self.effort = u.square().sum(-1) / self.u_range.square()
 
     def post_step(self):
-        self.time = self.time + 1
-        active = self.active()
+        self.disruptions.post_step()  # the step count, links and who is in play for this step
+        active = self.disruptions.active
         pos, vel = self.positions(), self.velocities()
         attacking = self.is_attacker & active  # [B, N]
         breached = attacking & (torch.linalg.vector_norm(pos, dim=-1) <= self.protected_radius)
@@ -389,7 +352,6 @@ class PerimeterDefenceScenario(BaseScenario):
         pos = torch.where(respawn, spawn, pos)
         vel = torch.where(respawn, 0.0, vel)
         self._place(pos, vel, None)
-        self.link_up = self._sample_links(pos.shape[0])
         self._view = None
         view = self._step_view()
 
@@ -435,11 +397,11 @@ class PerimeterDefenceScenario(BaseScenario):
     def _step_view(self) -> Dict[str, Tensor]:
         # Built once per step for every agent, then sliced: VMAS asks agent by agent.
         if self._view is None:
-            pos, vel, active = self.positions(), self.velocities(), self.active()
+            pos, vel, active = self.positions(), self.velocities(), self.disruptions.active
             n = pos.shape[1]
             offsets = pos.unsqueeze(-3) - pos.unsqueeze(-2)  # [B, i, j, 2]: p_j - p_i
             distance = torch.linalg.vector_norm(offsets, dim=-1)
-            linked = self.link_up & (active.unsqueeze(-1) & active.unsqueeze(-2))
+            linked = self.disruptions.link_up & (active.unsqueeze(-1) & active.unsqueeze(-2))
             linked = linked & ~torch.eye(n, dtype=torch.bool, device=pos.device)
             in_range = linked & (distance <= self.sensing.unsqueeze(-1))
             detecting = in_range & self.is_scout.unsqueeze(-1) & self.is_attacker  # [B, scout, attacker]
@@ -454,7 +416,7 @@ class PerimeterDefenceScenario(BaseScenario):
                 "observed": observed,
                 "detecting": detecting,
                 "detected": detected,
-                "active": active,
+                "active": active.clone(),
             }
         return self._view
 
