@@ -18,7 +18,7 @@ import importlib.resources
 import logging
 import math
 from dataclasses import dataclass, MISSING
-from typing import Dict, Optional, Sequence, Type
+from typing import Dict, Optional, Sequence, Tuple, Type
 
 import torch
 from benchmarl.models.common import Model, ModelConfig, parse_model_config
@@ -286,38 +286,51 @@ class AttentionGain(Model):
         if self.layout.communicates:
             positions = self.layout.positions(inputs) if self.layout.position_slice else None
             return _teammate_tokens(local, positions)
-        return _with_own_flag(local, local.distance.new_ones(local.distance.shape))
+        return own_tokens(local)
 
     def _forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict.set(self.out_key, self._feedback(self._read_inputs(tensordict)))
         return tensordict
 
     def feedback(self, inputs: Dict[str, Tensor]) -> Tensor:
-        tokens = self._neighbour_tokens(inputs)
-        # [*batch, n_agents, n_tokens]; the agent's own token (distance 0) is always in, and
-        # padding slots (distance inf) never are.
-        neighbours = tokens.distance.isfinite()
-        if self.comm_radius is not None:
-            neighbours = neighbours & (tokens.distance <= self.comm_radius)
-        keep = neighbours.unsqueeze(-1)
-        features = torch.where(keep, tokens.features, 0.0)
-        state = torch.where(keep, tokens.state, 0.0)
+        features, state, keep = masked_neighbours(self._neighbour_tokens(inputs), self.comm_radius)
         if not self.share_params and features.shape[-3] != self.n_agents:
             # One global state read by each agent's own parameter set.
             expand = lambda x: x.expand(*x.shape[:-3], self.n_agents, *x.shape[-2:])  # noqa: E731
             features, state, keep = expand(features), expand(state), expand(keep)
-            neighbours = keep.squeeze(-1)
-
-        gains = self.gain_net(features, neighbours).unflatten(-1, (self.action_features, self.state_dim))
-        # eq:final_action: u^l = sum_p k^{l,p} x^p, over neighbour tokens p only
-        terms = torch.einsum("...tux,...tx->...tu", gains, state)
-        action = torch.where(keep, terms, 0.0).sum(dim=-2)
+        action = gain_feedback(self.gain_net, features, state, keep, self.action_features)
         if self.stochastic:
             # eq:stochastic_regulator: the exploration scale psi(x_N; alpha) from its own head
             action = torch.cat([action, self.scale_net(features, keep)], dim=-1)
         if not self.output_has_agent_dim:
             action = action.mean(dim=-2)
         return action
+
+
+def masked_neighbours(tokens: Tokens, comm_radius: Optional[float]) -> Tuple[Tensor, Tensor, Tensor]:
+    """Token features and states zeroed outside the neighbour set, and that set as ``keep``
+    [*batch, n_agents, n_tokens, 1]: the agent's own token (distance 0) is always in, padding
+    slots (distance inf) never are, others when within ``comm_radius``."""
+    neighbours = tokens.distance.isfinite()
+    if comm_radius is not None:
+        neighbours = neighbours & (tokens.distance <= comm_radius)
+    keep = neighbours.unsqueeze(-1)
+    return torch.where(keep, tokens.features, 0.0), torch.where(keep, tokens.state, 0.0), keep
+
+
+def gain_feedback(
+    gain_net: AttentionStack, features: Tensor, state: Tensor, keep: Tensor, action_features: int
+) -> Tensor:
+    """eq:final_action, u^l = sum_p k^{l,p} x^p over the neighbour tokens p only, from the
+    outputs of ``masked_neighbours``: [*batch, n_agents, action_features]."""
+    gains = gain_net(features, keep.squeeze(-1)).unflatten(-1, (action_features, state.shape[-1]))
+    terms = torch.einsum("...tux,...tx->...tu", gains, state)
+    return torch.where(keep, terms, 0.0).sum(dim=-2)
+
+
+def own_tokens(local: Tokens) -> Tokens:
+    """A decentralised agent that does not communicate reads only its own local tokens."""
+    return _with_own_flag(local, local.distance.new_ones(local.distance.shape))
 
 
 def _with_own_flag(tokens: Tokens, own: Tensor) -> Tokens:

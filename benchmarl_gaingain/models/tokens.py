@@ -109,12 +109,18 @@ class EntityLayout:
         padded = torch.nn.functional.pad(torch.nn.functional.pad(obs, (0, 1)), (0, 1), value=1.0)
         state = padded[..., self.gather_index.to(obs.device)].unflatten(-1, (self.n_tokens, self.ENTITY_DIM))
         visible = padded[..., self.flag_index.to(obs.device)] > 0.5
-        types = self.type_codes.to(obs).expand(*state.shape[:-1], -1)
-        distance = torch.where(
-            self.is_self.to(obs.device), 0.0, torch.linalg.vector_norm(state[..., :2], dim=-1)
-        )
-        distance = torch.where(visible, distance, math.inf)
-        return Tokens(state=state, features=torch.cat([state, types], dim=-1), distance=distance)
+        return entity_tokens(state, visible, self.type_codes.to(obs), self.is_self.to(obs.device))
+
+
+def entity_tokens(state: Tensor, visible: Tensor, type_codes: Tensor, is_self: Tensor) -> Tokens:
+    """Entity tokens from their states [*batch, n_tokens, 4] ([rel pos, vel], the agent's own
+    [pos, vel] where ``is_self`` [n_tokens]), visibility [*batch, n_tokens] and type codes
+    [n_tokens, n_types]: an entity's distance is its relative position's norm (0 for the agent
+    itself), inf when hidden."""
+    types = type_codes.expand(*state.shape[:-1], -1)
+    distance = torch.where(is_self, 0.0, torch.linalg.vector_norm(state[..., :2], dim=-1))
+    distance = torch.where(visible, distance, math.inf)
+    return Tokens(state=state, features=torch.cat([state, types], dim=-1), distance=distance)
 
 
 def _check_groups(layout: str, group: str, group_sizes: Dict[str, int], expected: Tuple[str, str]) -> None:
