@@ -1,10 +1,12 @@
 """The radius GNN baseline: edges exactly within edge_radius, permutation equivariance, BenchMARL's
-model contract, hydra composition and one-iteration MAPPO runs on gaingain/simple_tag_3v3."""
+model contract, hydra composition, one-iteration MAPPO runs on gaingain/simple_tag_3v3, and edges
+read from the 3v3 game's visibility flags."""
 
 import itertools
 
 import pytest
 import torch
+import vmas
 from benchmarl.algorithms import MappoConfig
 from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Experiment
@@ -14,7 +16,7 @@ from torch_geometric.nn.conv import GATv2Conv, GraphConv
 from torchrl.data import Composite, Unbounded
 
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
-from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Task
+from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Scenario, SimpleTag3v3Task, teammate_flag_indices
 from gain_specs import group_spec
 from test_plugin import tiny_experiment_config
 
@@ -251,3 +253,53 @@ def test_one_mappo_iteration_on_the_3v3_task(tmp_path, actor, critic):
     experiment.run()
     assert experiment.n_iters_performed == 1
     assert set(experiment.group_map) == {"pursuer", "evader"}
+
+
+# ------------------------------------------------------------------ edges from visibility flags
+def pursuer_observations(num_envs=64):
+    """Pursuer observations [envs, 3, 33] of the real 3v3 game after a few random steps."""
+    env = vmas.make_env(scenario=SimpleTag3v3Scenario(), num_envs=num_envs, seed=0)
+    env.reset()
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        obs = env.step([torch.rand(num_envs, 2, generator=generator) * 2 - 1 for _ in env.agents])[0]
+    return torch.stack(obs[:N_AGENTS], dim=1)
+
+
+def test_flags_of_the_nominal_game_give_todays_graph_and_outputs():
+    torch.manual_seed(0)
+    model = make_model(encoder_num_cells=[16])
+    obs = pursuer_observations()
+    edges, out = edge_set(model, obs), run(model, obs)
+    model.set_edge_flag_indices(teammate_flag_indices("pursuer"))
+    assert edge_set(model, obs) == edges
+    assert torch.equal(run(model, obs), out)
+    assert len(edges) < 64 * N_AGENTS * N_AGENTS  # some pairs out of range: the flags did decide
+
+
+def test_a_dropped_link_cuts_the_edge_and_changes_the_actions():
+    torch.manual_seed(0)
+    model = make_model(encoder_num_cells=[16], edge_flag_indices=teammate_flag_indices("pursuer"))
+    obs = pursuer_observations()
+    linked = (obs[:, 0, 12] == 1) & (obs[:, 1, 12] == 1)  # pursuer_0 and pursuer_1 see each other
+    assert linked.any()
+    dropped = obs.clone()
+    dropped[:, 0, 8:13] = 0  # pursuer_0's block for pursuer_1, as the task drops it
+    dropped[:, 1, 8:13] = 0  # pursuer_1's block for pursuer_0
+    envs = linked.nonzero().flatten().tolist()
+    removed = edge_set(model, obs) - edge_set(model, dropped)
+    assert removed == {(b * N_AGENTS + s, b * N_AGENTS + t) for b in envs for s, t in ((0, 1), (1, 0))}
+    changed = (run(model, dropped) != run(model, obs)).any(-1)  # [envs, agents]
+    assert changed[envs, :2].all() and not changed[~linked].any()
+    # The radius graph alone keeps the edge: positions did not move.
+    plain = make_model(encoder_num_cells=[16])
+    assert edge_set(plain, dropped) == edge_set(plain, obs)
+
+
+def test_edge_flag_indices_must_match_the_team_and_the_input():
+    with pytest.raises(ValueError, match=r"expected 2 indices \(one per teammate\) in \[0, 33\)"):
+        make_model(edge_flag_indices=[12])
+    with pytest.raises(ValueError, match="edge_flag_indices"):
+        make_model(edge_flag_indices=[12, 40])
+    with pytest.raises(ValueError, match="non-negative ints"):
+        make_model(edge_flag_indices=[-1, 17])

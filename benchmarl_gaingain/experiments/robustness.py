@@ -262,7 +262,7 @@ class Evaluator:
 
 # ---------------------------------------------------------------------------------- experiment
 def run(
-    policies: Path, out: Path, episodes: int, seed: int, fixed_opponents: str, quick: bool
+    policies: Path, out: Path, episodes: int, seed: int, fixed_opponents: str, quick: bool, command: str
 ) -> Tuple[pd.DataFrame, pd.DataFrame, Dict]:
     started = time.perf_counter()
     scratch = Path(tempfile.mkdtemp(prefix="robustness_"))
@@ -295,7 +295,7 @@ def run(
     link_table.to_csv(out / "link_failures.csv", index=False)
     team_table.to_csv(out / "team_changes.csv", index=False)
     summary = dict(
-        command=" ".join(["python -m benchmarl_gaingain.experiments.robustness", *sys.argv[1:]]),
+        command=command,
         policies=str(policies),
         task=policy_set.task_name,
         seed=seed,
@@ -400,12 +400,14 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                         help="architecture of the teams the varied team plays against (Simple Tag: the evaders)")
     parser.add_argument("--quick", action="store_true", help=f"p in {{0, 0.5}}, one team change per team, 8 episodes of {QUICK_MAX_STEPS} steps")
     parser.add_argument("--out", type=Path, default=None, help="default results/robustness/<policies folder name>")
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     episodes = args.episodes if args.episodes is not None else (8 if args.quick else 200)
     if episodes < 2:
         raise SystemExit(f"--episodes must be >= 2 for a confidence interval, got {episodes}")
     out = args.out or Path("results/robustness") / args.policies.name
-    link_table, team_table, summary = run(args.policies, out, episodes, args.seed, args.fixed_opponents, args.quick)
+    command = " ".join(["python -m benchmarl_gaingain.experiments.robustness", *argv])
+    link_table, team_table, summary = run(args.policies, out, episodes, args.seed, args.fixed_opponents, args.quick, command)
     columns = ["architecture", "role", "mean", "ci_low", "ci_high"]
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         print(link_table[columns[:2] + ["link_failure_probability"] + columns[2:]].to_string(index=False))
