@@ -119,6 +119,7 @@ class StructuredAgentTokens(nn.Module):
         return self.layout.local_tokens({name: x.unsqueeze(0) for name, x in inputs.items()})
 
     def from_observation(self, observation: Dict[str, Tensor]) -> Tuple[Tensor, Tensor, Tensor]:
+        """The game's observation [..., inputs] -> (own_state, neighbour_states, neighbour_mask)."""
         return tuple(observation[name] for name in INPUT_NAMES)
 
 
@@ -129,6 +130,7 @@ class EntityAgentTokens(nn.Module):
     def __init__(self, model: AttentionGain):
         super().__init__()
         layout: EntityLayout = model.layout
+        self.game_layout = layout
         obs_size = model.input_spec[model.in_keys[0]].shape[-1]
         rows = layout.gather_index.view(layout.n_tokens, layout.ENTITY_DIM)
         teammate, opponent = (layout.TYPES.index(name) for name in ("teammate", "opponent"))
@@ -162,10 +164,14 @@ class EntityAgentTokens(nn.Module):
         return entity_tokens(state.unsqueeze(0), visible.unsqueeze(0), types, is_self)
 
     def from_observation(self, observation: Dict[str, Tensor]) -> Tuple[Tensor, Tensor, Tensor]:
+        """The game's observation [..., obs] -> (own_state, neighbour_states, neighbour_mask),
+        the other agents in the game's slot order."""
         obs = observation["observation"]
-        blocks = obs[..., self.own_width :].unflatten(-1, (self.game_neighbours, self.entity_dim + 1))
-        team = self.game_teammates.to(obs).expand(*blocks.shape[:-1]).unsqueeze(-1)
-        return obs[..., : self.own_width], torch.cat([blocks[..., : self.entity_dim], team], -1), blocks[..., -1]
+        others = self.game_layout.local_tokens(observation)  # the game's tokens; other agents last
+        state = others.state[..., self.n_own_tokens :, :]
+        team = self.game_teammates.to(obs).expand(*state.shape[:-1]).unsqueeze(-1)
+        visible = others.distance[..., self.n_own_tokens :].isfinite().to(obs.dtype)
+        return obs[..., : self.own_width], torch.cat([state, team], -1), visible
 
 
 AGENT_TOKENS = {StructuredLayout.name: StructuredAgentTokens, PursuitEvasionLayout.name: EntityAgentTokens}

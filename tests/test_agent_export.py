@@ -83,7 +83,8 @@ def exported(request, tmp_path_factory):
         to_onnx(policy, out / f"{group}.onnx")
     model = next(m for m in actor.modules() if isinstance(m, AttentionGain))
     assert policy.policy.layout == layout
-    return actor, model, agent, policy, torch.jit.load(str(out / f"{group}.pt")), OnnxAgentPolicy(out / f"{group}.onnx")
+    scripted, onnx_policy = torch.jit.load(str(out / f"{group}.pt")), OnnxAgentPolicy(out / f"{group}.onnx")
+    return actor, model, agent, policy, scripted, onnx_policy
 
 
 def random_game_observation(model, generator):
@@ -140,11 +141,13 @@ def test_exported_policies_equal_benchmarl_for_any_neighbour_count(exported):
             inputs = (own[b], neighbours[b, order[b]], mask[b, order[b]])
             assert inputs[1].shape == (n_neighbours, policy.neighbour_width)
             expected = actions[b, agent]
-            worst["eager loc"] = max(worst["eager loc"], (policy.policy.loc(*inputs) - locs[b, agent]).abs().max().item())
-            worst["torchscript"] = max(worst["torchscript"], (scripted(*inputs) - expected).abs().max().item())
-            onnx_action = onnx_policy(*(x.numpy() for x in inputs))
-            worst["onnx"] = max(worst["onnx"], np.abs(onnx_action - expected.numpy()).max())
-    print(f"{policy.policy.layout}: max abs difference to BenchMARL", worst)
+            differences = {
+                "eager loc": (policy.policy.loc(*inputs) - locs[b, agent]).abs().max().item(),
+                "torchscript": (scripted(*inputs) - expected).abs().max().item(),
+                "onnx": float(np.abs(onnx_policy(*(x.numpy() for x in inputs)) - expected.numpy()).max()),
+            }
+            worst = {k: max(worst[k], differences[k]) for k in worst}
+    print(f"{policy.policy.layout} share_params={model.share_params} agent {agent}: max abs difference", worst)
     assert max(worst.values()) <= TOLERANCE, worst
     assert actions.abs().max() > 0.1  # not a trivially small action
 
@@ -154,7 +157,8 @@ def test_masked_neighbours_do_not_matter_and_boolean_masks_work(exported):
     generator = torch.Generator().manual_seed(1)
     own, neighbours, mask = example_inputs(policy, policy.max_neighbours, generator)
     mask[0], mask[1] = 1.0, 0.0
-    moved = torch.where(mask.bool().unsqueeze(-1), neighbours, 50 * torch.randn(neighbours.shape, generator=generator))
+    noise = 50 * torch.randn(neighbours.shape, generator=generator)
+    moved = torch.where(mask.bool().unsqueeze(-1), neighbours, noise)
     for run in (policy, scripted, lambda *x: torch.from_numpy(onnx_policy(*(a.numpy() for a in x)))):
         before = run(own, neighbours, mask)
         assert torch.equal(run(own, moved, mask), before)
@@ -168,11 +172,15 @@ def test_bad_inputs_are_refused_with_value_and_expected_shape(exported):
     _, _, _, policy, scripted, onnx_policy = exported
     own, neighbours, mask = example_inputs(policy, policy.max_neighbours + 1)
     m_max, width, own_width = policy.max_neighbours, policy.neighbour_width, policy.own_width
+    neighbours_ok, mask_ok = neighbours[:m_max], mask[:m_max]
     cases = [
         ((own, neighbours, mask), f"M = {m_max + 1} rows; expected at most max_neighbours = {m_max}"),
-        ((own[:-1], neighbours[:m_max], mask[:m_max]), rf"own_state has shape \[{own_width - 1}\]; expected \[{own_width}\]"),
-        ((own, neighbours[:m_max, :-1], mask[:m_max]), rf"neighbour_states has shape \[{m_max}, {width - 1}\]; expected \[M, {width}\]"),
-        ((own, neighbours[:m_max], mask[: m_max - 1]), rf"neighbour_mask has shape \[{m_max - 1}\]; expected \[M\] = \[{m_max}\]"),
+        ((own[:-1], neighbours_ok, mask_ok), rf"own_state has shape \[{own_width - 1}\]; expected \[{own_width}\]"),
+        (
+            (own, neighbours_ok[:, :-1], mask_ok),
+            rf"neighbour_states has shape \[{m_max}, {width - 1}\]; expected \[M, {width}\]",
+        ),
+        ((own, neighbours_ok, mask_ok[:-1]), rf"neighbour_mask has shape \[{m_max - 1}\]; expected \[M\] = \[{m_max}"),
     ]
     for inputs, message in cases:
         for run in (policy, scripted):
@@ -181,7 +189,8 @@ def test_bad_inputs_are_refused_with_value_and_expected_shape(exported):
         with pytest.raises(ValueError, match=message):
             onnx_policy(*(x.numpy() for x in inputs))
     # onnxruntime itself refuses a wrong state width, naming the input and the expected size
-    feed = {"own_state": own[:-1].numpy(), "neighbour_states": neighbours[:2].numpy(), "neighbour_mask": mask[:2].numpy()}
+    feed = dict(zip(("own_state", "neighbour_states", "neighbour_mask"), (own[:-1], neighbours_ok, mask_ok)))
+    feed = {name: x.numpy() for name, x in feed.items()}
     with pytest.raises(Exception, match=rf"own_state(.|\n)*Expected: {own_width}"):
         onnx_policy.session.run(None, feed)
 
