@@ -336,16 +336,19 @@ def to_onnx(policy: CheckedAgentPolicy, path: Path) -> None:
     """torch.onnx.export (the torch.export-based exporter) with a dynamic M axis, 0..max_neighbours."""
     n_rows = torch.export.Dim("M", min=0, max=policy.max_neighbours)
     example = example_inputs(policy, max(policy.max_neighbours, 2))
-    program = torch.onnx.export(
-        policy.policy,
-        example,
-        input_names=list(INPUT_NAMES),
-        output_names=[OUTPUT_NAME],
-        dynamic_shapes=(None, {0: n_rows}, {0: n_rows}),
-        dynamo=True,
-        external_data=False,
-        verbose=False,
-    )
+    with warnings.catch_warnings():
+        # Both neighbour inputs share the one axis M on purpose; the exporter says so.
+        warnings.filterwarnings("ignore", message=".*shares the same shape constraints with another axis")
+        program = torch.onnx.export(
+            policy.policy,
+            example,
+            input_names=list(INPUT_NAMES),
+            output_names=[OUTPUT_NAME],
+            dynamic_shapes=(None, {0: n_rows}, {0: n_rows}),
+            dynamo=True,
+            external_data=False,
+            verbose=False,
+        )
     program.model.metadata_props[METADATA_KEY] = json.dumps(input_spec(policy))
     program.save(str(path), external_data=False)
 
