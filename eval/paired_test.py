@@ -1,14 +1,21 @@
-"""Paired binomial (sign) tests between exported pursuit-evasion policies.
+"""Paired binomial (sign) tests between exported team policies, for any role of a game.
 
-    python eval/paired_test.py                        # --all for every policies/<algorithm>/
-    python eval/paired_test.py --all policies/mappo   # the paper's 12 comparisons
+    python eval/paired_test.py                        # --all for every policies/<folder>/
+    python eval/paired_test.py --all policies/mappo   # the paper's 12 comparisons (3v3 Simple Tag)
+    python eval/paired_test.py --all policies/perimeter   # every team of the perimeter game
     python eval/paired_test.py --role pursuer --candidate A.pt --challenged B.pt --opponent C.pt
+    python eval/paired_test.py --role defender --candidate A.pt --challenged B.pt \
+        --opponent attacker.pt patroller.pt scout.pt      # one team, the other teams fixed
 
 A candidate (ours) and a challenged architecture play the same role against the same fixed
-opponent on E episodes with identical initial conditions. Per episode a pursuer wins with more
-cumulative catches, an evader with fewer; ties are left out. H0 "the candidate does not win
-more than it loses" is tested one-sided (scipy.stats.binomtest), with a Wilson interval on
-the win rate. ``--all`` writes paired_tests.csv, paired_tests.json and paired_tests.png.
+opponents on E episodes with identical initial conditions. Per episode a pursuer wins with more
+cumulative catches, an evader with fewer; in the perimeter game an attacker team wins with more
+breaches, a defence-side team with fewer (``benchmarl_gaingain/evaluation.py``); ties are left
+out. H0 "the candidate does not win more than it loses" is tested one-sided
+(scipy.stats.binomtest), with a Wilson interval on the win rate. ``--all`` runs, for every role,
+ours against each challenged architecture with the other roles played by each architecture, and
+writes paired_tests.csv, paired_tests.json and paired_tests.png (Simple Tag: under
+results/simple_tag/<folder>/, the perimeter game: results/<folder>/, or --out/<folder>/).
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 import matplotlib
 
@@ -27,13 +35,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from benchmarl_gaingain.evaluation import compare, role_groups  # noqa: E402
+from benchmarl_gaingain.evaluation import compare_role, game_of, game_roles  # noqa: E402
 from benchmarl_gaingain.policy_io import load_group_policy, untrained_like  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
 CHALLENGED = ("mlp", "radius_gnn")
 LABELS = {"attention_gain": "ours", "mlp": "MLP", "radius_gnn": "GNN", "gnn": "GNN"}
+# Where --all writes a folder's tables (joined with the folder's name) when --out is not given.
+RESULTS_ROOT = {"gaingain/perimeter_defence": Path("results")}
+DEFAULT_RESULTS_ROOT = Path("results/simple_tag")
 
 
 def load_folder(folder: Path) -> dict:
@@ -46,34 +57,48 @@ def load_folder(folder: Path) -> dict:
             raise FileNotFoundError(f"no policy files for architecture {architecture!r} in {directory}")
         for path in files:
             policy = load_group_policy(path)
-            roles = {group: role for role, group in role_groups(policy.task_name).items()}
+            roles = {group: role for role, group in game_roles(policy).items()}
             policies[architecture, roles[policy.group]] = policy
     tasks = {policy.task_name for policy in policies.values()}
     if len(tasks) != 1:
         raise ValueError(f"policies under {folder} come from different tasks: {sorted(tasks)}")
-    for key in itertools.product((CANDIDATE, *CHALLENGED), ("pursuer", "evader")):
+    for key in itertools.product((CANDIDATE, *CHALLENGED), folder_roles(policies)):
         if key not in policies:
             raise FileNotFoundError(f"{folder / key[0]} has no {key[1]} policy")
     return policies
 
 
-def run_all(folder: Path, episodes: int, seed: int, out: Path) -> pd.DataFrame:
-    policies = load_folder(folder)
+def folder_roles(policies: dict) -> list:
+    """The roles of the game the loaded policies play, in the task's group order."""
+    return list(game_roles(next(iter(policies.values()))))
+
+
+def fixed_teams(policies: dict, architecture: str, role: str) -> list:
+    """``architecture``'s policies for every role but ``role``."""
+    return [policies[architecture, other] for other in folder_roles(policies) if other != role]
+
+
+def folder_task(policies: dict) -> str:
+    return next(iter(policies.values())).task_name
+
+
+def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None) -> pd.DataFrame:
+    """Every comparison of the folder's policies (``load_folder(folder)`` unless given)."""
+    policies = policies or load_folder(folder)
     rows = []
-    plan = list(itertools.product(("pursuer", "evader"), (CANDIDATE, *CHALLENGED), CHALLENGED))
+    plan = list(itertools.product(folder_roles(policies), (CANDIDATE, *CHALLENGED), CHALLENGED))
     for role, opponent_arch, challenged_arch in tqdm(plan, desc=f"paired tests {folder}"):
-        other = "evader" if role == "pursuer" else "pursuer"
         candidate, challenged = policies[CANDIDATE, role], policies[challenged_arch, role]
-        opponent = policies[opponent_arch, other]
+        opponents = fixed_teams(policies, opponent_arch, role)
         started = time.perf_counter()
-        comparison = compare(candidate, challenged, opponent, role, episodes=episodes, seed=seed)
+        comparison = compare_role(candidate, challenged, opponents, role, episodes=episodes, seed=seed)
         rows.append(
             {
                 **comparison.to_row(),
                 "seconds": time.perf_counter() - started,
                 "candidate_frames": candidate.frames,
                 "challenged_frames": challenged.frames,
-                "opponent_frames": opponent.frames,
+                "opponent_frames": opponents[0].frames,
             }
         )
     table = pd.DataFrame(rows)
@@ -97,14 +122,16 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path) -> pd.DataFrame:
     return table
 
 
-def run_against_untrained(folder: Path, episodes: int, seed: int, out: Path) -> pd.DataFrame:
+def run_against_untrained(
+    folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None
+) -> pd.DataFrame:
     """Each trained policy against an untrained copy of itself, in its role, facing the
     trained opponent of the same architecture: is training better than random weights?"""
-    policies = load_folder(folder)
+    policies = policies or load_folder(folder)
     rows = []
     for (architecture, role), trained in tqdm(sorted(policies.items()), desc=f"trained vs untrained {folder}"):
-        opponent = policies[architecture, "evader" if role == "pursuer" else "pursuer"]
-        comparison = compare(trained, untrained_like(trained, seed=seed + 1), opponent, role, episodes, seed)
+        opponents = fixed_teams(policies, architecture, role)
+        comparison = compare_role(trained, untrained_like(trained, seed=seed + 1), opponents, role, episodes, seed)
         rows.append({**comparison.to_row(), "challenged": f"untrained {architecture}", "trained_frames": trained.frames})
     table = pd.DataFrame(rows)
     out.mkdir(parents=True, exist_ok=True)
@@ -113,8 +140,9 @@ def run_against_untrained(folder: Path, episodes: int, seed: int, out: Path) -> 
 
 
 def plot(table: pd.DataFrame, path: Path, title: str) -> None:
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for ax, role in zip(axes, ("pursuer", "evader")):
+    roles = list(dict.fromkeys(table["role"]))  # in the order the comparisons ran
+    fig, axes = plt.subplots(1, len(roles), figsize=(5.5 * len(roles), 4), sharey=True, squeeze=False)
+    for ax, role in zip(axes[0], roles):
         part = table[table["role"] == role].reset_index(drop=True)
         labels = [f"vs {LABELS.get(c, c)}\nopp. {LABELS.get(o, o)}" for c, o in zip(part["challenged"], part["opponent"])]
         rate = part["win_rate"]
@@ -127,7 +155,7 @@ def plot(table: pd.DataFrame, path: Path, title: str) -> None:
         ax.set_xticks(range(len(part)), labels, fontsize=8)
         ax.set_ylim(0, 1.1)
         ax.set_title(f"ours as {role}")
-    axes[0].set_ylabel("win rate of ours (95% Wilson CI); * p < 0.05")
+    axes[0, 0].set_ylabel("win rate of ours (95% Wilson CI); * p < 0.05")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -137,13 +165,13 @@ def plot(table: pd.DataFrame, path: Path, title: str) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--all", type=Path, nargs="*", help="policy folders policies/<algorithm>")
-    parser.add_argument("--role", choices=("pursuer", "evader"))
+    parser.add_argument("--role", help="pursuer or evader (Simple Tag); a team's name (perimeter defence)")
     parser.add_argument("--candidate", type=Path)
     parser.add_argument("--challenged", type=Path)
-    parser.add_argument("--opponent", type=Path)
+    parser.add_argument("--opponent", type=Path, nargs="+", help="the fixed policy of every other role")
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("results/simple_tag"))
+    parser.add_argument("--out", type=Path, help="default: results/simple_tag (Simple Tag), results (perimeter)")
     parser.add_argument(
         "--against-untrained", action="store_true", help="also test each trained policy against untrained weights"
     )
@@ -155,20 +183,27 @@ def main() -> None:
             parser.error("a single comparison needs --role, --candidate, --challenged and --opponent")
         candidate = load_group_policy(args.candidate)
         challenged = load_group_policy(args.challenged, expected_task=candidate.task_name)
-        opponent = load_group_policy(args.opponent, expected_task=candidate.task_name)
-        row = compare(candidate, challenged, opponent, args.role, args.episodes, args.seed).to_row()
+        opponents = [load_group_policy(path, expected_task=candidate.task_name) for path in args.opponent]
+        if args.role not in game_roles(candidate):
+            parser.error(f"--role {args.role!r}: the roles of {candidate.task_name!r} are {list(game_roles(candidate))}")
+        row = compare_role(candidate, challenged, opponents, args.role, args.episodes, args.seed).to_row()
         print(json.dumps(row, indent=2))
         return
     folders = args.all or sorted(p for p in Path("policies").iterdir() if p.is_dir() and (p / CANDIDATE).is_dir())
     if not folders:
         parser.error("no policy folders: pass --all policies/<algorithm> (each with attention_gain/, mlp/, radius_gnn/)")
     for folder in folders:
-        table = run_all(folder, args.episodes, args.seed, args.out / folder.name)
+        policies = load_folder(folder)
+        root = args.out or RESULTS_ROOT.get(folder_task(policies), DEFAULT_RESULTS_ROOT)
+        out = root / folder.name
+        table = run_all(folder, args.episodes, args.seed, out, policies)
         print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "ci_low", "ci_high", "p_value", "rejected"]].to_string(index=False))
         print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected")
         if args.against_untrained:
-            baseline = run_against_untrained(folder, args.episodes, args.seed, args.out / folder.name)
-            print(baseline[["role", "candidate", "challenged", "candidate_mean_catches", "challenged_mean_catches", "win_rate", "p_value", "rejected"]].to_string(index=False))
+            baseline = run_against_untrained(folder, args.episodes, args.seed, out, policies)
+            metric = game_of(folder_task(policies)).metric_name
+            means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]
+            print(baseline[["role", "candidate", "challenged", *means, "win_rate", "p_value", "rejected"]].to_string(index=False))
 
 
 if __name__ == "__main__":
