@@ -280,9 +280,8 @@ def agent_policy(
     low, high = (head.distribution_kwargs[k].expand(model.n_agents, -1) for k in ("low", "high"))
     policy = AgentPolicy(model, agent, low[agent], high[agent]).eval().requires_grad_(False)
     tokens = policy.tokens
-    return CheckedAgentPolicy(
-        policy, tokens.own_width, tokens.neighbour_width, max_neighbours or tokens.game_neighbours
-    )
+    max_neighbours = tokens.game_neighbours if max_neighbours is None else max_neighbours
+    return CheckedAgentPolicy(policy, tokens.own_width, tokens.neighbour_width, max_neighbours)
 
 
 def example_inputs(policy: CheckedAgentPolicy, n_neighbours: int, generator=None) -> Tuple[Tensor, Tensor, Tensor]:
@@ -334,8 +333,11 @@ def to_torchscript(policy: CheckedAgentPolicy, path: Path) -> torch.jit.ScriptMo
 
 def to_onnx(policy: CheckedAgentPolicy, path: Path) -> None:
     """torch.onnx.export (the torch.export-based exporter) with a dynamic M axis, 0..max_neighbours."""
-    n_rows = torch.export.Dim("M", min=0, max=policy.max_neighbours)
-    example = example_inputs(policy, max(policy.max_neighbours, 2))
+    # torch.export traces at M >= 2 (it would specialise the sizes 0 and 1), so the axis spans
+    # at least 0..2; M <= max_neighbours is checked by OnnxAgentPolicy (the spec in the file).
+    n_traced = max(policy.max_neighbours, 2)
+    n_rows = torch.export.Dim("M", min=0, max=n_traced)
+    example = example_inputs(policy, n_traced)
     with warnings.catch_warnings():
         # Both neighbour inputs share the one axis M on purpose; the exporter says so.
         warnings.filterwarnings("ignore", message=".*shares the same shape constraints with another axis")

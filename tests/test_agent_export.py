@@ -195,21 +195,27 @@ def test_bad_inputs_are_refused_with_value_and_expected_shape(exported):
         onnx_policy.session.run(None, feed)
 
 
-def test_larger_max_neighbours_than_the_game_and_the_written_spec(exported, tmp_path):
+@pytest.mark.parametrize("bound", ["one", "more than the game"])
+def test_other_max_neighbours_and_the_written_spec(exported, tmp_path, bound):
     actor, _, agent, policy, _, _ = exported
-    wide = agent_policy(actor, agent, max_neighbours=policy.max_neighbours + 3)
-    to_onnx(wide, tmp_path / "wide.onnx")
-    scripted = to_torchscript(wide, tmp_path / "wide.pt")
-    runner = OnnxAgentPolicy(tmp_path / "wide.onnx")
-    inputs = example_inputs(wide, wide.max_neighbours, torch.Generator().manual_seed(2))
-    expected = wide(*inputs)
-    assert (scripted(*inputs) - expected).abs().max() <= TOLERANCE
-    assert np.abs(runner(*(x.numpy() for x in inputs)) - expected.numpy()).max() <= TOLERANCE
+    max_neighbours = 1 if bound == "one" else policy.max_neighbours + 3
+    other = agent_policy(actor, agent, max_neighbours=max_neighbours)
+    to_onnx(other, tmp_path / "other.onnx")
+    scripted = to_torchscript(other, tmp_path / "other.pt")
+    runner = OnnxAgentPolicy(tmp_path / "other.onnx")
+    generator = torch.Generator().manual_seed(2)
+    for n_neighbours in (0, max_neighbours):
+        inputs = example_inputs(other, n_neighbours, generator)
+        expected = other(*inputs)
+        assert (scripted(*inputs) - expected).abs().max() <= TOLERANCE
+        assert np.abs(runner(*(x.numpy() for x in inputs)) - expected.numpy()).max() <= TOLERANCE
+    with pytest.raises(ValueError, match=f"expected at most max_neighbours = {max_neighbours}"):
+        runner(*(x.numpy() for x in example_inputs(other, max_neighbours + 1)))
     extra = {METADATA_KEY: ""}
-    torch.jit.load(str(tmp_path / "wide.pt"), _extra_files=extra)
+    torch.jit.load(str(tmp_path / "other.pt"), _extra_files=extra)
     spec = json.loads(extra[METADATA_KEY])
     assert spec == runner.spec
-    assert spec["max_neighbours"] == policy.max_neighbours + 3
+    assert spec["max_neighbours"] == max_neighbours
     assert [i["name"] for i in spec["inputs"]] == ["own_state", "neighbour_states", "neighbour_mask"]
     assert spec["inputs"][1]["shape"] == ["M", policy.neighbour_width]
 
