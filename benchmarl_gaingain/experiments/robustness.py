@@ -1,7 +1,7 @@
 """Robustness of an exported policy set to link failures and team-size changes (issue 7).
 
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.robustness --policies policies/mappo \
-        [--episodes 200] [--seed 0] [--fixed-opponents attention_gain] [--quick] [--out results/robustness/mappo]
+        [--episodes 100] [--seed 0] [--fixed-opponents attention_gain] [--quick] [--out results/robustness/mappo]
 
 ``--policies`` holds ``<architecture>/<group>.pt`` for every architecture (``policy_io``), all
 trained on one task. Nothing is retrained: the trained teams play the task with its robustness
@@ -26,7 +26,8 @@ Optionally, ``attention_gain`` plays with more agents than it was trained with (
 do not depend on the team size; MLP and GNN inputs do, so they have no such row).
 
 The game metric is a small per-task function (:data:`PROTOCOLS`): Simple Tag counts cumulative
-catches; a new task plugs in with its metric, its varied team and its GNN flag indices. Writes
+catches (varied team: pursuers), perimeter defence breaches (varied team: defenders); a new task
+plugs in with its metric, its varied team and its GNN flag indices. Writes
 ``link_failures.csv`` and ``team_changes.csv`` (mean metric per episode with a 95% Student-t
 interval over episodes), ``summary.json`` (command, seed, versions, how each architecture
 degrades) and ``robustness.png`` to ``--out``.
@@ -57,7 +58,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from benchmarl_gaingain.models.radius_gnn import RadiusGnn
 from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy
 from benchmarl_gaingain.stats import cumulative_catches
-from benchmarl_gaingain.tasks import simple_tag_3v3
+from benchmarl_gaingain.tasks import perimeter_defence, simple_tag_3v3
 from benchmarl_gaingain.versions import package_versions
 
 LINK_FAILURE_PROBABILITIES = (0.0, 0.1, 0.3, 0.5)
@@ -101,6 +102,16 @@ def simple_tag_flags(group: str, task_config: Mapping) -> List[int]:
     )
 
 
+def perimeter_breaches(after_step: TensorDictBase, task_config: Mapping) -> torch.Tensor:
+    # Every attacker group's per-step breach events, over steps and agents.
+    attackers = [g for g, role in perimeter_defence.roles_of(task_config).items() if role == "attacker"]
+    return sum(after_step[g, "info", "breaches"].sum(dim=(-2, -1)) for g in attackers).round().long()
+
+
+def perimeter_flags(group: str, task_config: Mapping) -> List[int]:
+    return perimeter_defence.teammate_flag_indices(task_config, group)
+
+
 PROTOCOLS: Dict[str, TaskProtocol] = {
     "gaingain/simple_tag_3v3": TaskProtocol(
         metric_name="catches",
@@ -108,6 +119,12 @@ PROTOCOLS: Dict[str, TaskProtocol] = {
         varied_team="pursuer",
         teammate_flag_indices=simple_tag_flags,
         beyond_training={"num_pursuers": 5},
+    ),
+    perimeter_defence.TASK_NAME: TaskProtocol(
+        metric_name="breaches",
+        metric=perimeter_breaches,
+        varied_team="defender",
+        teammate_flag_indices=perimeter_flags,
     ),
 }
 
@@ -394,7 +411,7 @@ def plot(link_table: pd.DataFrame, team_table: pd.DataFrame, protocol: TaskProto
 def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policies", type=Path, required=True, help="folder of <architecture>/<group>.pt")
-    parser.add_argument("--episodes", type=int, default=None, help="episodes per setting (default 200; --quick 8)")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per setting (default 100; --quick 8)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fixed-opponents", default="attention_gain",
                         help="architecture of the teams the varied team plays against (Simple Tag: the evaders)")
@@ -402,7 +419,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--out", type=Path, default=None, help="default results/robustness/<policies folder name>")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
-    episodes = args.episodes if args.episodes is not None else (8 if args.quick else 200)
+    episodes = args.episodes if args.episodes is not None else (8 if args.quick else 100)
     if episodes < 2:
         raise SystemExit(f"--episodes must be >= 2 for a confidence interval, got {episodes}")
     out = args.out or Path("results/robustness") / args.policies.name
