@@ -204,7 +204,7 @@ class RadiusGnn(Gnn):
     def graph(self, tensordict: TensorDictBase) -> torch_geometric.data.Batch:
         """The batched graph of the group's agents: node b * n_agents + i is agent i of batch
         element b; an edge (source, target) carries a message from source to target. With an
-        edge_radius, one more node, the last, receives the edges beyond it."""
+        edge_radius or edge flags, one more node, the last, receives the edges cut."""
         inputs = {_leaf(key): tensordict.get(key) for key in self.in_keys}
         pos = inputs.pop(self.position_key) if self.position_key is not None else None
         vel = inputs.pop(self.velocity_key) if self.velocity_key is not None else None
