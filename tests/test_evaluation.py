@@ -5,10 +5,15 @@ import torch
 from benchmarl.algorithms import MappoConfig
 from benchmarl.models import MlpConfig
 
-from benchmarl_gaingain.evaluation import compare, play
+from benchmarl_gaingain.evaluation import compare, compare_role, game_roles, play, play_role
 from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
+from test_perimeter_defence import tiny_experiment
 from test_plugin import tiny_simple_tag_run
+
+# Attackers spawn just outside the disc, so that untrained policies breach in some episodes.
+CLOSE_ATTACK = {"attacker": {"n_agents": 2, "spawn_radius": [0.52, 0.62]}, "defender": {"n_agents": 1}}
 
 
 @pytest.fixture(scope="module")
@@ -52,3 +57,43 @@ def test_role_mismatch_names_the_file(policies):
     ours = policies["attention_gain"]
     with pytest.raises(ValueError, match="the pursuer of task 'vmas/simple_tag' is group 'adversary'"):
         play(ours["agent"], ours["agent"], episodes=2, seed=0)
+
+
+@pytest.fixture(scope="module")
+def perimeter_policies(tmp_path_factory):
+    files = {}
+    for name, model in (("mlp", MlpConfig), ("radius_gnn", RadiusGnnConfig)):
+        tmp = tmp_path_factory.mktemp(f"perimeter_{name}")
+        experiment = tiny_experiment(tmp, model.get_from_yaml(), teams=CLOSE_ATTACK)
+        experiment.run()
+        exported = export_group_policies(experiment, tmp / "policies")
+        files[name] = {group: load_group_policy(path, scratch=tmp) for group, path in exported.items()}
+    return files
+
+
+@pytest.mark.parametrize("role, more_wins", [("attacker", True), ("defender", False)])
+def test_perimeter_team_wins_by_breaches_in_its_direction(perimeter_policies, role, more_wins):
+    mlp, gnn = perimeter_policies["mlp"], perimeter_policies["radius_gnn"]
+    assert game_roles(mlp[role]) == {"attacker": "attacker", "defender": "defender"}
+    other = "defender" if role == "attacker" else "attacker"
+    comparison = compare_role(mlp[role], gnn[role], [mlp[other]], role, episodes=24, seed=1)
+    ours = play_role(mlp[role], [mlp[other]], role, episodes=24, seed=1)
+    theirs = play_role(gnn[role], [mlp[other]], role, episodes=24, seed=1)
+    r = comparison.result
+    assert r.wins + r.losses > 0  # the fixture's close attacks make some episodes decisive
+    assert (r.wins, r.losses) == (
+        (int((ours > theirs).sum()), int((ours < theirs).sum()))
+        if more_wins
+        else (int((ours < theirs).sum()), int((ours > theirs).sum()))
+    )
+    row = comparison.to_row()
+    assert row["role"] == role and row["opponent"] == "mlp"
+    assert row["candidate_mean_breaches"] == pytest.approx(ours.float().mean().item())
+
+
+def test_perimeter_comparison_needs_every_other_team(perimeter_policies):
+    mlp = perimeter_policies["mlp"]
+    with pytest.raises(ValueError, match=r"needs one policy per group \['attacker', 'defender'\]"):
+        play_role(mlp["defender"], [], "defender", episodes=2, seed=0)
+    with pytest.raises(ValueError, match="the attacker of task 'gaingain/perimeter_defence' is group 'attacker'"):
+        play_role(mlp["defender"], [mlp["attacker"]], "attacker", episodes=2, seed=0)

@@ -14,6 +14,8 @@ from benchmarl.models import MlpConfig
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.policy_io import export_group_policies
+from test_evaluation import CLOSE_ATTACK
+from test_perimeter_defence import tiny_experiment
 from test_plugin import tiny_experiment_config
 
 SCRIPT = Path(__file__).resolve().parents[1] / "eval" / "paired_test.py"
@@ -70,3 +72,41 @@ def test_trained_policies_against_untrained_copies(policy_folder, tmp_path):
     assert len(table) == 6  # 3 architectures x 2 roles
     assert all(name.startswith("untrained ") for name in table["challenged"])
     assert (tmp_path / "trained_vs_untrained.csv").exists()
+
+
+@pytest.fixture(scope="module")
+def perimeter_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("perimeter_policies") / "perimeter"
+    for name, model in (("attention_gain", AttentionGainConfig), ("mlp", MlpConfig), ("radius_gnn", RadiusGnnConfig)):
+        config = model.get_from_yaml()
+        if name == "attention_gain":
+            config.token_layout = "perimeter_defence"
+        experiment = tiny_experiment(tmp_path_factory.mktemp(name), config, teams=CLOSE_ATTACK)
+        experiment.run()
+        export_group_policies(experiment, root / name)
+    return root
+
+
+def test_perimeter_comparisons_for_every_team(perimeter_folder, tmp_path):
+    paired_test = load_script()
+    table = paired_test.run_all(perimeter_folder, episodes=4, seed=0, out=tmp_path)
+    assert len(table) == 2 * 3 * 2  # teams x fixed architectures x challenged
+    assert list(dict.fromkeys(table["role"])) == ["attacker", "defender"]
+    assert ((table["wins"] + table["losses"] + table["ties"]) == 4).all()
+    assert {"candidate_mean_breaches", "challenged_mean_breaches"} <= set(table.columns)
+    assert (tmp_path / "paired_tests.png").stat().st_size > 0
+
+
+def test_one_perimeter_team_from_the_command_line(perimeter_folder, monkeypatch, capsys):
+    paired_test = load_script()
+    monkeypatch.setattr(
+        "sys.argv",
+        ["paired_test.py", "--role", "defender", "--episodes", "3",
+         "--candidate", str(perimeter_folder / "attention_gain" / "defender.pt"),
+         "--challenged", str(perimeter_folder / "mlp" / "defender.pt"),
+         "--opponent", str(perimeter_folder / "radius_gnn" / "attacker.pt")],
+    )
+    paired_test.main()
+    row = json.loads(capsys.readouterr().out)
+    assert row["role"] == "defender" and row["opponent"] == "radius_gnn"
+    assert row["wins"] + row["losses"] + row["ties"] == 3
