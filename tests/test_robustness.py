@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
 from benchmarl_gaingain.evaluation import play as evaluation_play
 from benchmarl_gaingain.experiments import robustness
@@ -93,17 +92,14 @@ def test_quick_run_writes_tables_summary_and_figure(tmp_path):
     assert (out / "robustness.png").stat().st_size > 10_000
 
 
-def test_perimeter_defence_metric_counts_every_attacker_teams_breaches():
-    from tensordict import TensorDict
-
+def test_perimeter_defence_plugs_in_with_its_varied_team_and_flags():
+    from benchmarl_gaingain.evaluation import game_of
     from benchmarl_gaingain.tasks.perimeter_defence import TASK_NAME, teammate_flag_indices
 
     protocol = robustness.protocol_of(TASK_NAME)
-    config = {"teams": {"attacker": {"n_agents": 2}, "attacker_fast": {"n_agents": 1}, "defender": {"n_agents": 3}}}
-    breaches = {"attacker": torch.zeros(4, 10, 2), "attacker_fast": torch.zeros(4, 10, 1), "defender": torch.ones(4, 10, 3)}
-    breaches["attacker"][0, 3, 1] = breaches["attacker"][2, 5:7, 0] = 1
-    breaches["attacker_fast"][2, 9, 0] = 1
-    after_step = TensorDict({(g, "info", "breaches"): b for g, b in breaches.items()}, batch_size=(4, 10))
-    assert protocol.metric_name == "breaches" and protocol.varied_team == "defender"
-    assert protocol.metric(after_step, config).tolist() == [1, 0, 3, 0]  # defenders' entries never count
-    assert protocol.teammate_flag_indices("defender", config) == teammate_flag_indices(config, "defender")
+    config = {"teams": {"attacker": {"n_agents": 2}, "defender": {"n_agents": 3}, "scout": {"n_agents": 2}}}
+    assert protocol.varied_team == "defender" and game_of(TASK_NAME).metric_name == "breaches"
+    assert protocol.teammate_flag_indices("defender", config) == teammate_flag_indices(config, "defender") == [18, 23]
+    settings = robustness.team_change_settings({"attacker": 2, "defender": 3, "scout": 1}, 50, quick=False)
+    assert settings["defender 3->1 @50"] == {"defender": [[50, 1]]} and "attacker 2->1 @50" in settings
+    assert not any(name.startswith("scout") for name in settings)  # a team of one cannot shrink

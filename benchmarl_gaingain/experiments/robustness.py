@@ -25,9 +25,9 @@ same flags (``RadiusGnn.set_edge_flag_indices``; identical graph when nothing fa
 Optionally, ``attention_gain`` plays with more agents than it was trained with (its parameters
 do not depend on the team size; MLP and GNN inputs do, so they have no such row).
 
-The game metric is a small per-task function (:data:`PROTOCOLS`): Simple Tag counts cumulative
-catches (varied team: pursuers), perimeter defence breaches (varied team: defenders); a new task
-plugs in with its metric, its varied team and its GNN flag indices. Writes
+The game metric is the task's in ``evaluation.GAMES`` (Simple Tag: cumulative catches; perimeter
+defence: breaches); :data:`PROTOCOLS` adds per task the varied team (pursuers; defenders) and the
+GNN's flag indices, so a new task plugs in with one entry in each. Writes
 ``link_failures.csv`` and ``team_changes.csv`` (mean metric per episode with a 95% Student-t
 interval over episodes), ``summary.json`` (command, seed, versions, how each architecture
 degrades) and ``robustness.png`` to ``--out``.
@@ -41,23 +41,18 @@ import math
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import pandas as pd
-import torch
-from benchmarl.environments import task_config_registry
 from matplotlib.figure import Figure
 from scipy import stats as scipy_stats
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictSequential
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from benchmarl_gaingain import evaluation
 from benchmarl_gaingain.models.radius_gnn import RadiusGnn
 from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy
-from benchmarl_gaingain.stats import cumulative_catches
 from benchmarl_gaingain.tasks import perimeter_defence, simple_tag_3v3
 from benchmarl_gaingain.versions import package_versions
 
@@ -72,28 +67,16 @@ NO_CHANGE = "none"
 # ---------------------------------------------------------------------------------- tasks
 @dataclass(frozen=True)
 class TaskProtocol:
-    """What the experiment needs to know about one task.
+    """What the experiment needs to know about one task besides its game metric.
 
-    metric: (rollout's "next" tensordict [episodes, steps], task config) -> [episodes] values.
     varied_team: the team each architecture plays against the fixed opponents.
     teammate_flag_indices: (group, task config) -> the GNN's edge flags for that group.
     beyond_training: task overrides for a larger team than trained, or None.
     """
 
-    metric_name: str
-    metric: Callable[[TensorDictBase, Mapping], torch.Tensor]
     varied_team: str
     teammate_flag_indices: Callable[[str, Mapping], List[int]]
     beyond_training: Optional[Dict[str, int]] = field(default=None)
-
-
-def simple_tag_catches(after_step: TensorDictBase, task_config: Mapping) -> torch.Tensor:
-    # Agents out of play are parked far apart outside the arena, so positions alone count right.
-    return cumulative_catches(
-        after_step["pursuer", "info", "pos"],
-        after_step["evader", "info", "pos"],
-        catch_radius=task_config["catch_radius"],
-    )
 
 
 def simple_tag_flags(group: str, task_config: Mapping) -> List[int]:
@@ -102,27 +85,19 @@ def simple_tag_flags(group: str, task_config: Mapping) -> List[int]:
     )
 
 
-def perimeter_breaches(after_step: TensorDictBase, task_config: Mapping) -> torch.Tensor:
-    # Every attacker group's per-step breach events, over steps and agents.
-    attackers = [g for g, role in perimeter_defence.roles_of(task_config).items() if role == "attacker"]
-    return sum(after_step[g, "info", "breaches"].sum(dim=(-2, -1)) for g in attackers).round().long()
-
-
 def perimeter_flags(group: str, task_config: Mapping) -> List[int]:
     return perimeter_defence.teammate_flag_indices(task_config, group)
 
 
 PROTOCOLS: Dict[str, TaskProtocol] = {
+    # Agents out of play are parked far apart outside the arena, so the catch metric's positions
+    # never count them.
     "gaingain/simple_tag_3v3": TaskProtocol(
-        metric_name="catches",
-        metric=simple_tag_catches,
         varied_team="pursuer",
         teammate_flag_indices=simple_tag_flags,
         beyond_training={"num_pursuers": 5},
     ),
     perimeter_defence.TASK_NAME: TaskProtocol(
-        metric_name="breaches",
-        metric=perimeter_breaches,
         varied_team="defender",
         teammate_flag_indices=perimeter_flags,
     ),
@@ -186,15 +161,12 @@ def load_policy_set(
 # ---------------------------------------------------------------------------------- games
 def play(policy_set: PolicySet, players: Mapping[str, str], overrides: Mapping, episodes: int, seed: int) -> np.ndarray:
     """The task metric of ``episodes`` games, group g played by architecture ``players[g]``, on
-    the task with ``overrides`` (robustness options); [episodes]."""
+    the task with ``overrides`` (robustness options; the policies are unchanged); [episodes]."""
     task_config = {**policy_set.task_config, **overrides}
-    task = task_config_registry[policy_set.task_name].get_task(task_config)
-    env = task.get_env_fun(num_envs=episodes, continuous_actions=True, seed=seed, device="cpu")()
-    policy = TensorDictSequential(*(policy_set.policies[players[g], g].policy for g in policy_set.groups))
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        rollout = env.rollout(max_steps=task.max_steps(env), policy=policy, break_when_any_done=False)
-    env.close()
-    return protocol_of(policy_set.task_name).metric(rollout["next"], task_config).double().numpy()
+    # evaluation.rollout builds the environment from the players' task config.
+    team = [replace(policy_set.policies[players[g], g], task_config=task_config) for g in policy_set.groups]
+    after_step = evaluation.rollout(team, episodes, seed)
+    return evaluation.game_of(policy_set.task_name).metric(after_step, task_config).double().numpy()
 
 
 def confidence_interval(values: np.ndarray, confidence: float = CONFIDENCE) -> Tuple[float, float]:
@@ -251,7 +223,7 @@ class Evaluator:
     def __init__(self, policy_set: PolicySet, episodes: int, seed: int, base_overrides: Mapping):
         self.policy_set, self.episodes, self.seed = policy_set, episodes, seed
         self.base_overrides = dict(base_overrides)
-        self.metric_name = protocol_of(policy_set.task_name).metric_name
+        self.metric_name = evaluation.game_of(policy_set.task_name).metric_name
         self._played: Dict[str, np.ndarray] = {}
 
     def row(self, match: Match, overrides: Mapping, **setting) -> Dict:
@@ -321,7 +293,7 @@ def run(
         max_steps=max_steps,
         fixed_opponents=fixed_opponents,
         varied_team=protocol.varied_team,
-        metric=protocol.metric_name,
+        metric=evaluator.metric_name,
         confidence=CONFIDENCE,
         interval="Student t over episodes",
         link_failure_probabilities=list(probabilities),
@@ -331,7 +303,7 @@ def run(
         versions=package_versions(),
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot(link_table, team_table, protocol, out / "robustness.png")
+    plot(link_table, team_table, evaluator.metric_name, out / "robustness.png")
     return link_table, team_table, summary
 
 
@@ -376,7 +348,7 @@ def degradation(link_table: pd.DataFrame, team_table: pd.DataFrame) -> Dict:
 LABELS = {"attention_gain": "ours (attention_gain)", "mlp": "MLP", "radius_gnn": "GNN"}
 
 
-def plot(link_table: pd.DataFrame, team_table: pd.DataFrame, protocol: TaskProtocol, path: Path) -> None:
+def plot(link_table: pd.DataFrame, team_table: pd.DataFrame, metric_name: str, path: Path) -> None:
     roles = list(dict.fromkeys(link_table.role))
     figure = Figure(figsize=(6 * len(roles), 9), layout="constrained")
     axes = figure.subplots(2, len(roles), squeeze=False)
@@ -390,7 +362,7 @@ def plot(link_table: pd.DataFrame, team_table: pd.DataFrame, protocol: TaskProto
             x = rows.link_failure_probability + (offset - 1) * 0.006
             ax.errorbar(x, rows["mean"], yerr=[rows["mean"] - rows.ci_low, rows.ci_high - rows["mean"]],
                         marker="o", capsize=3, label=LABELS.get(architecture, architecture))
-        ax.set(xlabel="link failure probability p", ylabel=f"{protocol.metric_name} per episode", title=title)
+        ax.set(xlabel="link failure probability p", ylabel=f"{metric_name} per episode", title=title)
         ax.legend()
         ax = axes[1, column]
         rows = team_table[team_table.role == role]
@@ -402,7 +374,7 @@ def plot(link_table: pd.DataFrame, team_table: pd.DataFrame, protocol: TaskProto
             ax.bar(x, own["mean"], width, yerr=[own["mean"] - own.ci_low, own.ci_high - own["mean"]],
                    capsize=2, label=LABELS.get(architecture, architecture))
         ax.set_xticks(np.arange(len(settings)), settings, rotation=30, ha="right", fontsize=8)
-        ax.set(ylabel=f"{protocol.metric_name} per episode", title=f"team changes: {title}")
+        ax.set(ylabel=f"{metric_name} per episode", title=f"team changes: {title}")
         ax.legend(fontsize=8)
     figure.suptitle(f"robustness, {CONFIDENCE:.0%} t intervals over episodes")
     figure.savefig(path, dpi=120)
