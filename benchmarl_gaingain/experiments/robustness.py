@@ -332,15 +332,15 @@ def beyond_training_rows(
 
 
 def degradation(link_table: pd.DataFrame, team_table: pd.DataFrame) -> Dict:
-    """Per architecture and role: the metric at the largest p and under each team change,
-    relative to nothing failing."""
+    """Per architecture and role: the metric at every p and under each team change,
+    relative to nothing failing (None where the nominal metric is 0)."""
     result = {}
     for (architecture, role), rows in link_table.groupby(["architecture", "role"], sort=False):
         nominal = rows.loc[rows.link_failure_probability == 0, "mean"].iloc[0]
-        entry = {f"p={p:g}": value / nominal if nominal else math.nan
+        entry = {f"p={p:g}": value / nominal if nominal else None
                  for p, value in zip(rows.link_failure_probability, rows["mean"])}
         changes = team_table[(team_table.architecture == architecture) & (team_table.role == role)]
-        entry.update({name: value / nominal if nominal else math.nan for name, value in zip(changes.setting, changes["mean"])})
+        entry.update({name: value / nominal if nominal else None for name, value in zip(changes.setting, changes["mean"])})
         result[f"{architecture} ({role})"] = {"nominal": nominal, "relative_to_nominal": entry}
     return result
 
