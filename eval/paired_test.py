@@ -15,7 +15,8 @@ out. H0 "the candidate does not win more than it loses" is tested one-sided
 (scipy.stats.binomtest), with a Wilson interval on the win rate. ``--all`` runs, for every role,
 ours against each challenged architecture with the other roles played by each architecture, and
 writes paired_tests.csv, paired_tests.json and paired_tests.png (Simple Tag: under
-results/simple_tag/<folder>/, the perimeter game: results/<folder>/, or --out/<folder>/).
+results/simple_tag/<folder name>/; the perimeter game: policies/perimeter -> results/perimeter/;
+with --out, under OUT/<folder name>/).
 """
 
 from __future__ import annotations
@@ -42,9 +43,10 @@ from benchmarl_gaingain.versions import package_versions  # noqa: E402
 CANDIDATE = "attention_gain"
 CHALLENGED = ("mlp", "radius_gnn")
 LABELS = {"attention_gain": "ours", "mlp": "MLP", "radius_gnn": "GNN", "gnn": "GNN"}
-# Where --all writes a folder's tables (joined with the folder's name) when --out is not given.
-RESULTS_ROOT = {"gaingain/perimeter_defence": Path("results")}
-DEFAULT_RESULTS_ROOT = Path("results/simple_tag")
+# Tasks whose --all tables go next to their experiment's results when --out is not given:
+# policies/<path> -> results/<path> (policies/perimeter -> results/perimeter).
+MIRRORED_TASKS = ("gaingain/perimeter_defence",)
+SIMPLE_TAG_RESULTS = Path("results/simple_tag")  # + the folder's name (results/simple_tag/mappo)
 
 
 def load_folder(folder: Path) -> dict:
@@ -80,6 +82,14 @@ def fixed_teams(policies: dict, architecture: str, role: str) -> list:
 
 def folder_task(policies: dict) -> str:
     return next(iter(policies.values())).task_name
+
+
+def default_out(folder: Path, task_name: str) -> Path:
+    if task_name not in MIRRORED_TASKS:
+        return SIMPLE_TAG_RESULTS / folder.name
+    parts = folder.parts
+    below = parts[len(parts) - parts[::-1].index("policies"):] if "policies" in parts else (folder.name,)
+    return Path("results", *below)
 
 
 def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None) -> pd.DataFrame:
@@ -171,7 +181,10 @@ def main() -> None:
     parser.add_argument("--opponent", type=Path, nargs="+", help="the fixed policy of every other role")
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, help="default: results/simple_tag (Simple Tag), results (perimeter)")
+    parser.add_argument(
+        "--out", type=Path, help="tables go to OUT/<folder name>; default results/simple_tag/<folder name> "
+        "(Simple Tag), results/<folder below policies/> (perimeter)"
+    )
     parser.add_argument(
         "--against-untrained", action="store_true", help="also test each trained policy against untrained weights"
     )
@@ -194,8 +207,7 @@ def main() -> None:
         parser.error("no policy folders: pass --all policies/<algorithm> (each with attention_gain/, mlp/, radius_gnn/)")
     for folder in folders:
         policies = load_folder(folder)
-        root = args.out or RESULTS_ROOT.get(folder_task(policies), DEFAULT_RESULTS_ROOT)
-        out = root / folder.name
+        out = args.out / folder.name if args.out else default_out(folder, folder_task(policies))
         table = run_all(folder, args.episodes, args.seed, out, policies)
         print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "ci_low", "ci_high", "p_value", "rejected"]].to_string(index=False))
         print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected")

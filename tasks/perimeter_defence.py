@@ -130,10 +130,10 @@ class TeamSpec:
 
 # Terminal speed with VMAS's drag 0.25 and dt 0.1 is 0.4 u_range / mass; max_speed clamps it.
 ROLE_DEFAULTS: Dict[str, TeamSpec] = {
-    "attacker": TeamSpec(4, 0.05, 1.0, 0.8, 2.0, 1.0, (2.2, 2.8), 10.0, -5.0, -0.1, 0.1, 0.01),
+    "attacker": TeamSpec(4, 0.05, 1.0, 0.8, 2.0, 1.0, (1.5, 2.0), 10.0, -5.0, -0.1, 0.1, 0.01),
     "defender": TeamSpec(3, 0.075, 1.5, 0.9, 3.0, 1.0, (0.6, 0.8), -10.0, 10.0, 0.0, 0.1, 0.02),
-    "patroller": TeamSpec(2, 0.06, 1.0, 1.0, 2.5, 1.0, (1.3, 1.6), -5.0, 10.0, 0.0, 0.1, 0.01),
-    "scout": TeamSpec(2, 0.04, 0.5, 1.5, 2.0, 1.5, (1.8, 2.2), -5.0, 0.0, 1.0, 0.1, 0.005),
+    "patroller": TeamSpec(2, 0.06, 1.0, 1.0, 2.5, 1.0, (1.0, 1.3), -5.0, 10.0, 0.0, 0.1, 0.01),
+    "scout": TeamSpec(2, 0.04, 0.5, 1.5, 2.0, 1.5, (1.8, 2.4), -5.0, 0.0, 1.0, 0.1, 0.005),
 }
 
 

@@ -110,3 +110,9 @@ def test_one_perimeter_team_from_the_command_line(perimeter_folder, monkeypatch,
     row = json.loads(capsys.readouterr().out)
     assert row["role"] == "defender" and row["opponent"] == "radius_gnn"
     assert row["wins"] + row["losses"] + row["ties"] == 3
+
+
+def test_perimeter_tables_go_next_to_the_experiment_results():
+    paired_test = load_script()
+    assert paired_test.default_out(Path("policies/perimeter/quick"), "gaingain/perimeter_defence") == Path("results/perimeter/quick")
+    assert paired_test.default_out(Path("policies/mappo"), "gaingain/simple_tag_3v3") == Path("results/simple_tag/mappo")

@@ -140,7 +140,7 @@ def test_a_breach_is_counted_rewarded_and_the_attacker_respawns():
     _, rewards, _, infos = step_still(env)
     torch.testing.assert_close(infos[0]["breaches"], torch.ones(2))  # |p| = 0.42 <= 0.5
     torch.testing.assert_close(infos[1]["breaches"], torch.zeros(2))  # 0.6 m: outside
-    assert (torch.linalg.vector_norm(agent(env, "attacker_0").state.pos, dim=-1) >= 2.2 - 1e-6).all()
+    assert (torch.linalg.vector_norm(agent(env, "attacker_0").state.pos, dim=-1) >= ROLE_DEFAULTS["attacker"].spawn_radius[0] - 1e-6).all()
     torch.testing.assert_close(agent(env, "attacker_1").state.pos, torch.tensor([[0.0, 0.6]] * 2))
     spec_a, spec_d = ROLE_DEFAULTS["attacker"], ROLE_DEFAULTS["defender"]
     # breach reward minus distance shaping (attacker_1 0.1 m out; attacker_0 respawned far out)

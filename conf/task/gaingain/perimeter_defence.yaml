@@ -28,7 +28,7 @@ teams:
     max_speed: 0.8
     u_range: 2.0
     sensing_radius: 1.0
-    spawn_radius: [2.2, 2.8]
+    spawn_radius: [1.5, 2.0]
     breach_reward: 10.0
     interception_reward: -5.0
     detection_reward: -0.1
@@ -54,7 +54,7 @@ teams:
     max_speed: 1.0
     u_range: 2.5
     sensing_radius: 1.0
-    spawn_radius: [1.3, 1.6]
+    spawn_radius: [1.0, 1.3]
     breach_reward: -5.0
     interception_reward: 10.0
     detection_reward: 0.0
@@ -67,7 +67,7 @@ teams:
     max_speed: 1.5
     u_range: 2.0
     sensing_radius: 1.5
-    spawn_radius: [1.8, 2.2]
+    spawn_radius: [1.8, 2.4]
     breach_reward: -5.0
     interception_reward: 0.0
     detection_reward: 1.0
