@@ -271,11 +271,12 @@ def tiny_experiment(tmp_path, model_config, teams=None):
 
 
 def test_attention_gain_is_strictly_local(tmp_path):
-    """A block with flag 0 cannot reach the action, whatever its entries; an observed one does
-    (a 2-team game, so token_layout is named)."""
+    """A block with flag 0 cannot reach the action, whatever its entries; an observed one does.
+    A 2-team game: ``auto`` picks the perimeter layout for any teams named by their roles."""
     model = AttentionGainConfig.get_from_yaml()
-    model.token_layout, model.zero_init_gains = "perimeter_defence", False  # random gains, not u = 0
+    model.zero_init_gains = False  # random gains, not u = 0
     policy = tiny_experiment(tmp_path, model, teams=TWO_TEAMS).group_policies["defender"]
+    assert [m.layout.name for m in policy.modules() if hasattr(m, "layout")] == ["perimeter_defence"]
     obs = torch.zeros(5, 1, 4 + 5 * 2)
     obs[..., 2:4] = torch.tensor([0.7, 0.0])
     obs[..., 4:9] = torch.tensor([0.5, 0.1, -0.3, 0.0, 1.0])  # attacker_0 observed

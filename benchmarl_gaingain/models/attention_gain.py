@@ -249,8 +249,8 @@ class AttentionGain(Model):
         if NEIGHBOUR_STATES in shapes:
             return "structured"
         flat_observation = "observation" in shapes and len(shapes["observation"]) == 1
-        for name, (layout_class, groups) in ENTITY_LAYOUTS.items():
-            if self.input_has_agent_dim and flat_observation and set(self.action_spec.keys()) == set(groups):
+        for name, (layout_class, reads_groups) in ENTITY_LAYOUTS.items():
+            if self.input_has_agent_dim and flat_observation and reads_groups(self.action_spec.keys()):
                 try:
                     layout_class(shapes["observation"][0], self.agent_group, self._group_sizes())
                     return name

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Callable, Collection, Dict, Optional, Sequence, Tuple
 
 import torch
 from torch import Tensor
@@ -294,10 +294,14 @@ def append_extra_tokens(tokens: Tokens, extras: Sequence[Tensor]) -> Tokens:
     )
 
 
-# Entity layouts by name, with the BenchMARL groups each one reads.
-ENTITY_LAYOUTS = {
-    SimpleTagLayout.name: (SimpleTagLayout, ("adversary", "agent")),
-    PursuitEvasionLayout.name: (PursuitEvasionLayout, ("pursuer", "evader")),
-    # auto picks it for the default teams; other team sets name token_layout=perimeter_defence.
-    PerimeterDefenceLayout.name: (PerimeterDefenceLayout, PERIMETER_ROLES),
+def _are_perimeter_teams(groups: Collection[str]) -> bool:
+    return all(group.split("_")[0] in PERIMETER_ROLES for group in groups)
+
+
+# Entity layouts by name, with a test of the BenchMARL groups that each one reads.
+ENTITY_LAYOUTS: Dict[str, Tuple[type, Callable[[Collection[str]], bool]]] = {
+    SimpleTagLayout.name: (SimpleTagLayout, lambda groups: set(groups) == {"adversary", "agent"}),
+    PursuitEvasionLayout.name: (PursuitEvasionLayout, lambda groups: set(groups) == {"pursuer", "evader"}),
+    # any 2 to 6 teams named by their roles ("attacker", "defender_b", ...)
+    PerimeterDefenceLayout.name: (PerimeterDefenceLayout, _are_perimeter_teams),
 }
