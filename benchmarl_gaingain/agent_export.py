@@ -50,9 +50,8 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
-from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn, Tensor
-from torchrl.modules.distributions import TanhNormal
 
 from benchmarl_gaingain.models.attention_gain import (
     AttentionGain,
@@ -72,9 +71,8 @@ from benchmarl_gaingain.models.tokens import (
     StructuredLayout,
     Tokens,
 )
-from benchmarl_gaingain.policy_io import load_group_policy
+from benchmarl_gaingain.policy_io import attention_gain_actor, load_group_policy
 from benchmarl_gaingain.transfer.numpy_policy import TANH_LIMIT
-from benchmarl_gaingain.transfer.robotarium import _one
 from benchmarl_gaingain.versions import package_versions
 
 INPUT_NAMES = (OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK)
@@ -269,14 +267,7 @@ def agent_policy(
 ) -> CheckedAgentPolicy:
     """The per-agent policy of agent ``agent`` of a BenchMARL actor (an attention_gain network
     and BenchMARL's TanhNormal head, as MAPPO builds it)."""
-    modules = list(actor.modules())
-    model = _one(modules, AttentionGain, name)
-    head = _one(modules, ProbabilisticTensorDictModule, name)
-    if head.distribution_class is not TanhNormal or set(head.distribution_kwargs) - {"low", "high"}:
-        raise ValueError(
-            f"{name}: expected BenchMARL's TanhNormal head with low/high only (MAPPO's actor), got "
-            f"{head.distribution_class.__name__} with {sorted(head.distribution_kwargs)}"
-        )
+    model, head = attention_gain_actor(actor, name)
     low, high = (head.distribution_kwargs[k].expand(model.n_agents, -1) for k in ("low", "high"))
     policy = AgentPolicy(model, agent, low[agent], high[agent]).eval().requires_grad_(False)
     tokens = policy.tokens

@@ -13,20 +13,43 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Optional, Tuple
 
 import torch
 from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models import model_config_registry
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
+from torchrl.modules.distributions import TanhNormal
 
+from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.plugin import register
 
 FORMAT = "benchmarl-gaingain/policy/1"
 
 # Policy files name our models and tasks by their registry names.
 register()
+
+
+def _one(modules, kind, policy_name: str):
+    found = [m for m in modules if isinstance(m, kind)]
+    if len(found) != 1:
+        raise ValueError(f"{policy_name}: expected one {kind.__name__} module, found {len(found)}")
+    return found[0]
+
+
+def attention_gain_actor(policy: TensorDictModuleBase, name: str = "policy") -> Tuple[AttentionGain, ProbabilisticTensorDictModule]:
+    """The attention gain network and the TanhNormal head of a BenchMARL stochastic actor (as
+    MAPPO builds it), for code that re-implements its deterministic action outside BenchMARL."""
+    modules = list(policy.modules())
+    model = _one(modules, AttentionGain, name)
+    head = _one(modules, ProbabilisticTensorDictModule, name)
+    if head.distribution_class is not TanhNormal or set(head.distribution_kwargs) - {"low", "high"}:
+        raise ValueError(
+            f"{name}: expected BenchMARL's TanhNormal head with low/high only (MAPPO's actor), got "
+            f"{head.distribution_class.__name__} with {sorted(head.distribution_kwargs)}"
+        )
+    return model, head
 
 
 def model_name(model_config) -> str:

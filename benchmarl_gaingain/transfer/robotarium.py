@@ -73,13 +73,11 @@ import numpy as np
 import pandas as pd
 import torch
 from benchmarl.environments import task_config_registry
-from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
-from torchrl.modules.distributions import TanhNormal
+from tensordict.nn import TensorDictModuleBase
 
 from benchmarl_gaingain.evaluation import play, role_groups
-from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.models.tokens import EntityLayout
-from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy
+from benchmarl_gaingain.policy_io import attention_gain_actor, load_group_policy, LoadedPolicy
 from benchmarl_gaingain.stats import cumulative_catches
 from benchmarl_gaingain.transfer import numpy_policy
 from benchmarl_gaingain.transfer.numpy_policy import (
@@ -110,24 +108,10 @@ QUICK_EPISODES, QUICK_STEPS = 2, 20
 
 
 # ---------------------------------------------------------------------------- policies
-def _one(modules, kind, policy_name: str):
-    found = [m for m in modules if isinstance(m, kind)]
-    if len(found) != 1:
-        raise ValueError(f"{policy_name}: expected one {kind.__name__} module, found {len(found)}")
-    return found[0]
-
-
 def policy_arrays(policy: TensorDictModuleBase, name: str = "policy") -> Dict[str, np.ndarray]:
     """The arrays ``NumpyPolicy`` reads: a BenchMARL TanhNormal actor whose network is a
     decentralised attention gain on an entity layout (our 3v3 policies)."""
-    modules = list(policy.modules())
-    model = _one(modules, AttentionGain, name)
-    head = _one(modules, ProbabilisticTensorDictModule, name)
-    if head.distribution_class is not TanhNormal or set(head.distribution_kwargs) - {"low", "high"}:
-        raise ValueError(
-            f"{name}: expected BenchMARL's TanhNormal head with low/high only, got "
-            f"{head.distribution_class.__name__} with {sorted(head.distribution_kwargs)}"
-        )
+    model, head = attention_gain_actor(policy, name)
     decentralised_actor = not model.centralised and not model.extra_names and model.stochastic
     if not isinstance(model.layout, EntityLayout) or not decentralised_actor:
         raise ValueError(
