@@ -6,6 +6,10 @@ model configs, and the frames it was trained for. Loading rebuilds a BenchMARL e
 with a tiny collection budget (nothing is trained) and returns the group's policy, so
 evaluation uses BenchMARL's own action heads (tanh-normal, deterministic tanh, ...).
 BenchMARL checkpoints load through the same function.
+
+Two reference players stand in for a trained policy in the same games: ``untrained_like``
+(the architecture with fresh weights) and ``random_like`` (uniformly random actions within
+the group's bounds, whatever the architecture).
 """
 
 from __future__ import annotations
@@ -19,7 +23,9 @@ import torch
 from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models import model_config_registry
+from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
+from torchrl.data import Bounded
 from torchrl.modules.distributions import TanhNormal
 
 from benchmarl_gaingain.models.attention_gain import AttentionGain
@@ -217,4 +223,49 @@ def untrained_like(trained: LoadedPolicy, seed: int) -> LoadedPolicy:
         policy=experiment.group_policies[trained.group],
         experiment=experiment,
         source=Path(f"untrained:{trained.source}"),
+    )
+
+
+class UniformRandomActions(TensorDictModuleBase):
+    """A group's actions drawn uniformly within its bounds at every step, for every
+    environment and agent at once, from a generator of its own seeded with ``seed``.
+
+    torchrl's ``RandomPolicy`` is not used: it draws from torch's global generator (seeding
+    it would reseed the caller's stream), draws one action of the spec's shape [agents,
+    actions] instead of one per environment of the rollout, and is not a TensorDictModule
+    that a TensorDictSequential of group policies can hold. The draws come in a fixed number
+    per step, so one seed replays the same actions; VMAS keeps its own random state apart,
+    so the scenario's draws are the same as with any other player.
+    """
+
+    def __init__(self, group: str, action_spec: Bounded, seed: int):
+        super().__init__()
+        if not isinstance(action_spec, Bounded):
+            raise ValueError(
+                f"a random player for group {group!r} needs a bounded action spec (continuous actions), "
+                f"got {type(action_spec).__name__}"
+            )
+        self.in_keys = []  # the actions depend on nothing but the generator
+        self.out_keys = [(group, "action")]
+        self.register_buffer("low", action_spec.space.low.clone())
+        self.register_buffer("high", action_spec.space.high.clone())
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # [*environments, agents, actions]; the bounds broadcast over the environments
+        unit = torch.rand((*tensordict.batch_size, *self.low.shape), generator=self.generator, dtype=self.low.dtype)
+        return tensordict.set(self.out_keys[0], self.low + (self.high - self.low) * unit)
+
+
+def random_like(trained: LoadedPolicy, seed: int) -> LoadedPolicy:
+    """A player of ``trained``'s group, task and action bounds whose actions are uniformly
+    random (``UniformRandomActions``, frames 0, model name "random"): the baseline of "better
+    than random". One player draws one stream: build a fresh one to replay a seed."""
+    action_spec = trained.experiment.action_spec[trained.group, "action"]
+    return replace(
+        trained,
+        model_name="random",
+        frames=0,
+        policy=UniformRandomActions(trained.group, action_spec, seed),
+        source=Path(f"random:{trained.source}"),
     )

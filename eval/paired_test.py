@@ -17,6 +17,15 @@ ours against each challenged architecture with the other roles played by each ar
 writes paired_tests.csv, paired_tests.json and paired_tests.png (Simple Tag: under
 results/simple_tag/<folder name>/; the perimeter game: policies/perimeter -> results/perimeter/;
 with --out, under OUT/<folder name>/).
+
+    python eval/paired_test.py --all policies/mappo --against-untrained --against-random
+
+--against-untrained and --against-random also play each trained policy (candidate) against a
+reference player in its role (challenged), the other roles played by the trained policies of
+the same architecture, and write trained_vs_untrained.csv (the architecture with fresh weights;
+an untrained attention_gain with zero_init_gains stands still) and trained_vs_random.csv
+(actions uniformly random within the group's bounds, seeded from --seed) next to
+paired_tests.csv, with the same columns.
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Dict, Optional, Tuple
 
 import matplotlib
 
@@ -37,7 +46,7 @@ import pandas as pd  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from benchmarl_gaingain.evaluation import compare_role, game_of, game_roles  # noqa: E402
-from benchmarl_gaingain.policy_io import load_group_policy, untrained_like  # noqa: E402
+from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, untrained_like  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
@@ -47,6 +56,12 @@ LABELS = {"attention_gain": "ours", "mlp": "MLP", "radius_gnn": "GNN", "gnn": "G
 # policies/<path> -> results/<path> (policies/perimeter -> results/perimeter).
 MIRRORED_TASKS = ("gaingain/perimeter_defence",)
 SIMPLE_TAG_RESULTS = Path("results/simple_tag")  # + the folder's name (results/simple_tag/mappo)
+# Reference players of "is training better than ...": name -> (player built from a trained
+# policy and a seed, its name in the table's challenged column given the trained architecture).
+BASELINES: Dict[str, Tuple[Callable[[LoadedPolicy, int], LoadedPolicy], Callable[[str], str]]] = {
+    "untrained": (untrained_like, lambda architecture: f"untrained {architecture}"),
+    "random": (random_like, lambda architecture: "random"),
+}
 
 
 def load_folder(folder: Path) -> dict:
@@ -132,21 +147,35 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
     return table
 
 
+def run_against_baseline(
+    folder: Path, episodes: int, seed: int, out: Path, baseline: str, policies: Optional[dict] = None
+) -> pd.DataFrame:
+    """Each trained policy against the ``baseline`` player (:data:`BASELINES`, built with seed
+    + 1) in its role, facing the trained opponents of the same architecture; writes
+    trained_vs_<baseline>.csv."""
+    build, label = BASELINES[baseline]
+    policies = policies or load_folder(folder)
+    rows = []
+    for (architecture, role), trained in tqdm(sorted(policies.items()), desc=f"trained vs {baseline} {folder}"):
+        opponents = fixed_teams(policies, architecture, role)
+        comparison = compare_role(trained, build(trained, seed + 1), opponents, role, episodes, seed)
+        rows.append({**comparison.to_row(), "challenged": label(architecture), "trained_frames": trained.frames})
+    table = pd.DataFrame(rows)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / f"trained_vs_{baseline}.csv", index=False)
+    return table
+
+
 def run_against_untrained(
     folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None
 ) -> pd.DataFrame:
-    """Each trained policy against an untrained copy of itself, in its role, facing the
-    trained opponent of the same architecture: is training better than random weights?"""
-    policies = policies or load_folder(folder)
-    rows = []
-    for (architecture, role), trained in tqdm(sorted(policies.items()), desc=f"trained vs untrained {folder}"):
-        opponents = fixed_teams(policies, architecture, role)
-        comparison = compare_role(trained, untrained_like(trained, seed=seed + 1), opponents, role, episodes, seed)
-        rows.append({**comparison.to_row(), "challenged": f"untrained {architecture}", "trained_frames": trained.frames})
-    table = pd.DataFrame(rows)
-    out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / "trained_vs_untrained.csv", index=False)
-    return table
+    """Is training better than random weights? (untrained copies of each architecture)"""
+    return run_against_baseline(folder, episodes, seed, out, "untrained", policies)
+
+
+def run_against_random(folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None) -> pd.DataFrame:
+    """Is training better than random actions? (uniform within the action bounds)"""
+    return run_against_baseline(folder, episodes, seed, out, "random", policies)
 
 
 def plot(table: pd.DataFrame, path: Path, title: str) -> None:
@@ -188,6 +217,9 @@ def main() -> None:
     parser.add_argument(
         "--against-untrained", action="store_true", help="also test each trained policy against untrained weights"
     )
+    parser.add_argument(
+        "--against-random", action="store_true", help="also test each trained policy against uniformly random actions"
+    )
     args = parser.parse_args()
 
     single = (args.role, args.candidate, args.challenged, args.opponent)
@@ -211,11 +243,11 @@ def main() -> None:
         table = run_all(folder, args.episodes, args.seed, out, policies)
         print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "ci_low", "ci_high", "p_value", "rejected"]].to_string(index=False))
         print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected")
-        if args.against_untrained:
-            baseline = run_against_untrained(folder, args.episodes, args.seed, out, policies)
-            metric = game_of(folder_task(policies)).metric_name
-            means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]
-            print(baseline[["role", "candidate", "challenged", *means, "win_rate", "p_value", "rejected"]].to_string(index=False))
+        metric = game_of(folder_task(policies)).metric_name
+        means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]
+        for baseline in (name for name in BASELINES if getattr(args, f"against_{name}")):
+            against = run_against_baseline(folder, args.episodes, args.seed, out, baseline, policies)
+            print(against[["role", "candidate", "challenged", *means, "win_rate", "p_value", "rejected"]].to_string(index=False))
 
 
 if __name__ == "__main__":

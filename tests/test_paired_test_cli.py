@@ -74,6 +74,37 @@ def test_trained_policies_against_untrained_copies(policy_folder, tmp_path):
     assert (tmp_path / "trained_vs_untrained.csv").exists()
 
 
+def test_random_reference_from_the_command_line(policy_folder, tmp_path, monkeypatch):
+    paired_test = load_script()
+    monkeypatch.setattr(
+        "sys.argv",
+        ["paired_test.py", "--all", str(policy_folder), "--episodes", "4", "--out", str(tmp_path),
+         "--against-untrained", "--against-random"],
+    )
+    paired_test.main()
+    random = pd.read_csv(tmp_path / "mappo" / "trained_vs_random.csv")
+    untrained = pd.read_csv(tmp_path / "mappo" / "trained_vs_untrained.csv")
+    assert list(random.columns) == list(untrained.columns)
+    assert len(random) == 6 and set(random["challenged"]) == {"random"}
+    assert set(random["candidate"]) == {"attention_gain", "mlp", "radius_gnn"}
+    assert ((random["wins"] + random["losses"] + random["ties"]) == 4).all()
+
+
+def test_committed_mappo_pursuers_beat_random_ones(tmp_path):
+    paired_test = load_script()
+    folder = SCRIPT.parents[1] / "policies" / "mappo"
+    table = paired_test.run_against_random(folder, episodes=16, seed=0, out=tmp_path)
+    assert (tmp_path / "trained_vs_random.csv").exists() and len(table) == 6
+    assert ((table["wins"] + table["losses"] + table["ties"]) == 16).all()
+    # catches per episode: at most one per evader (3) and step (100)
+    means = table[["candidate_mean_catches", "challenged_mean_catches"]]
+    assert ((means >= 0) & (means <= 300)).all().all()
+    assert ((table["ci_low"] <= table["win_rate"]) & (table["win_rate"] <= table["ci_high"])).all()
+    pursuers = table[table["role"] == "pursuer"]
+    assert len(pursuers) == 3 and pursuers["rejected"].all()
+    assert (pursuers["candidate_mean_catches"] > pursuers["challenged_mean_catches"]).all()
+
+
 @pytest.fixture(scope="module")
 def perimeter_folder(tmp_path_factory):
     root = tmp_path_factory.mktemp("perimeter_policies") / "perimeter"
@@ -95,6 +126,15 @@ def test_perimeter_comparisons_for_every_team(perimeter_folder, tmp_path):
     assert ((table["wins"] + table["losses"] + table["ties"]) == 4).all()
     assert {"candidate_mean_breaches", "challenged_mean_breaches"} <= set(table.columns)
     assert (tmp_path / "paired_tests.png").stat().st_size > 0
+
+
+def test_every_perimeter_team_against_random_actions(perimeter_folder, tmp_path):
+    paired_test = load_script()
+    table = paired_test.run_against_random(perimeter_folder, episodes=4, seed=0, out=tmp_path)
+    assert len(table) == 2 * 3  # teams x architectures
+    assert set(table["role"]) == {"attacker", "defender"} and set(table["challenged"]) == {"random"}
+    assert ((table["wins"] + table["losses"] + table["ties"]) == 4).all()
+    assert (table["challenged_mean_breaches"] >= 0).all() and (tmp_path / "trained_vs_random.csv").exists()
 
 
 def test_one_perimeter_team_from_the_command_line(perimeter_folder, monkeypatch, capsys):
