@@ -39,7 +39,7 @@ agents in all (the same for every architecture):
 
 Entries of an agent not observed are all zero, flag included, so its state cannot reach any
 architecture's action. ``attention_gain`` reads this observation with
-``token_layout=perimeter_defence`` (``models/tokens.py``), whose entity type is the other agent's
+``token_layout=perimeter_defence`` (``models/tokens.py``; ``auto`` picks it), whose entity type is the other agent's
 role (or "teammate"); ``radius_gnn`` finds the own position at ``position_slice`` [2, 4].
 
 Rewards, the same for every member of a team (one team reward, as the shared MAPPO critic

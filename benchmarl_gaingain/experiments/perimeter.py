@@ -92,7 +92,7 @@ QUICK = Settings(iterations=2, envs=10, max_steps=50, epochs=2, minibatch_size=2
 def model_config(architecture: str):
     if architecture == "attention_gain":
         config = AttentionGainConfig.get_from_yaml()
-        config.token_layout = "perimeter_defence"  # explicit: auto only knows the default teams
+        config.token_layout = "perimeter_defence"  # what auto picks for role-named teams, stated
         return config
     if architecture == "radius_gnn":
         return RadiusGnnConfig.get_from_yaml()

@@ -1,6 +1,6 @@
 # `task=gaingain/perimeter_defence`: the multi-team perimeter-defence game (after the paper's
 # Fig. 1); tasks/perimeter_defence.py documents the game, the observation layout and the rewards.
-# attention_gain reads it with `model.token_layout=perimeter_defence`.
+# attention_gain reads it with its perimeter_defence token layout (token_layout auto picks it).
 
 # Episode length (a VMAS time-out), steps of dt = 0.1 s.
 max_steps: 100
