@@ -62,8 +62,9 @@ Robustness options (``tasks/disruptions.py``, as in ``simple_tag_3v3``; both off
 
 - ``link_failure_probability`` p: at every step (and reset) each unordered pair of agents' link
   is down independently per env with probability p; a down link looks exactly like an agent out
-  of range in both observations (entries 0, flag 0), reports included, and a scout whose link to
-  an attacker is down does not detect it.
+  of range in both observations (entries 0, flag 0), and a scout whose link to an attacker is
+  down does not detect it; a report reaches a defence-side agent only over an up link to a scout
+  that detects the attacker.
 - ``team_changes``: group -> list of [step, n_active], e.g. ``{"defender": [[0, 3], [50, 2]]}``;
   from that step (steps taken since reset) only the first n_active agents of the group are in
   play (all are before the first entry). Agents out of play are observed by nobody and observe
@@ -406,7 +407,9 @@ class PerimeterDefenceScenario(BaseScenario):
             in_range = linked & (distance <= self.sensing.unsqueeze(-1))
             detecting = in_range & self.is_scout.unsqueeze(-1) & self.is_attacker  # [B, scout, attacker]
             detected = detecting.any(-2)
-            observed = in_range | (linked & self.is_defence.unsqueeze(-1) & detected.unsqueeze(-2))
+            # a report reaches agent i over an up link to a scout that detects the attacker
+            reported = (linked.unsqueeze(-1) & detecting.unsqueeze(-3)).any(-2)  # [B, i, attacker]
+            observed = in_range | (self.is_defence.unsqueeze(-1) & reported)
             block = torch.cat([offsets, vel.unsqueeze(-3).expand_as(offsets), torch.ones_like(distance).unsqueeze(-1)], -1)
             block = torch.where(observed.unsqueeze(-1), block, 0.0)
             rows = torch.arange(n, device=pos.device).unsqueeze(-1)

@@ -177,6 +177,19 @@ def test_a_detected_attacker_is_reported_to_every_defence_agent():
     assert infos[0]["detections"].item() == 0.0 and blocks(env, "defender_0")[0, 0, 4].item() == 0.0
 
 
+def test_a_report_needs_an_up_link_to_the_detecting_scout():
+    env = make()
+    env.reset()
+    place(env, {"attacker_0": (2.5, 0.0), "scout_0": (1.2, 0.0), "defender_0": (0.0, 0.6), "patroller_0": (-1.5, 0.0)})
+    index = {a.name: k for k, a in enumerate(env.world.agents)}
+    scout, defender = index["scout_0"], index["defender_0"]
+    env.scenario.disruptions.link_up[:, scout, defender] = False
+    env.scenario.disruptions.link_up[:, defender, scout] = False
+    env.scenario._view = None
+    assert blocks(env, "defender_0")[0, 0].abs().sum().item() == 0.0  # the report is lost
+    assert blocks(env, "patroller_0")[0, 0, 4].item() == 1.0  # its link to the scout is up
+
+
 def test_moving_a_non_neighbour_leaves_the_observation_unchanged():
     env = make(SIX_TEAMS, num_envs=2)
     env.reset()

@@ -279,7 +279,7 @@ def test_flags_of_the_nominal_game_give_todays_graph_and_outputs():
 
 def test_a_dropped_link_cuts_the_edge_and_changes_the_actions():
     torch.manual_seed(0)
-    model = make_model(encoder_num_cells=[16], edge_flag_indices=teammate_flag_indices("pursuer"))
+    model = make_model(encoder_num_cells=[16], edge_flag_indices={GROUP: teammate_flag_indices(GROUP)})
     obs = pursuer_observations()
     linked = (obs[:, 0, 12] == 1) & (obs[:, 1, 12] == 1)  # pursuer_0 and pursuer_1 see each other
     assert linked.any()
@@ -298,8 +298,12 @@ def test_a_dropped_link_cuts_the_edge_and_changes_the_actions():
 
 def test_edge_flag_indices_must_match_the_team_and_the_input():
     with pytest.raises(ValueError, match=r"expected 2 indices \(one per teammate\) in \[0, 33\)"):
-        make_model(edge_flag_indices=[12])
+        make_model(edge_flag_indices={GROUP: [12]})
     with pytest.raises(ValueError, match="edge_flag_indices"):
-        make_model(edge_flag_indices=[12, 40])
+        make_model(edge_flag_indices={GROUP: [12, 40]})
     with pytest.raises(ValueError, match="non-negative ints"):
-        make_model(edge_flag_indices=[-1, 17])
+        make_model(edge_flag_indices={GROUP: [-1, 17]})
+    with pytest.raises(ValueError, match="expected a dict group"):
+        make_model(edge_flag_indices=[12, 17])  # one list would serve every group, each with other flags
+    with pytest.raises(ValueError, match="no entry for group 'pursuer'"):
+        make_model(edge_flag_indices={"evader": teammate_flag_indices("evader")})

@@ -154,7 +154,7 @@ def load_policy_set(
         for module in policy.policy.modules():
             if isinstance(module, RadiusGnn):
                 module.set_edge_flag_indices(protocol.teammate_flag_indices(group, policy.task_config))
-                policy.experiment.model_config.edge_flag_indices = module.edge_flag_indices
+                policy.experiment.model_config.edge_flag_indices = {group: module.edge_flag_indices}
     return PolicySet(first.task_name, dict(first.task_config), policies, architectures, groups)
 
 

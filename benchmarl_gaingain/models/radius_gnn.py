@@ -17,8 +17,9 @@ concatenated in ``in_keys`` order, as ``attention_gain``'s ``flat`` layout reads
 defines the graph: its positions stay in the node features and add no edge attributes, exactly
 like a task whose observation has no separate position key.
 
-Visibility flags. With ``edge_flag_indices`` (the indices, in the agent's input vector, of its
-flags for its teammates, in group order with the agent itself skipped), the edge j -> i is kept
+Visibility flags. With ``edge_flag_indices`` (per group: the indices, in the agent's input vector,
+of its flags for its teammates, in group order with the agent itself skipped; a group missing
+from the dict is an error, since groups' flags sit at different indices), the edge j -> i is kept
 only where agent i's flag for j is set (> 0.5), on top of the radius. In ``gaingain/
 simple_tag_3v3`` a flag is 1 exactly within the 1 m observation radius, so the nominal graph is
 the radius graph, while a link the task drops (``link_failure_probability``) or an agent it
@@ -42,7 +43,7 @@ import importlib.resources
 import inspect
 import math
 from dataclasses import dataclass, field
-from typing import Optional, Sequence, Type
+from typing import Dict, Mapping, Optional, Sequence, Type
 
 import torch
 import torch_geometric
@@ -106,8 +107,8 @@ class RadiusGnn(Gnn):
             graph when there is no ``position_key``.
         encoder_num_cells: widths of the node-wise MLP before the convolution; empty = none.
         encoder_activation_class: the encoder's activation, after every layer.
-        edge_flag_indices: where the agent's flags for its n_agents - 1 teammates are in its input
-            vector; None: the graph does not read flags.
+        edge_flag_indices: per group, where the agent's flags for its n_agents - 1 teammates are
+            in its input vector; None: the graph does not read flags.
     """
 
     def __init__(
@@ -117,11 +118,19 @@ class RadiusGnn(Gnn):
         encoder_activation_class: Type[nn.Module],
         gnn_class: Type[torch_geometric.nn.MessagePassing],
         gnn_kwargs: Optional[dict],
-        edge_flag_indices: Optional[Sequence[int]] = None,
+        edge_flag_indices: Optional[Dict[str, Sequence[int]]] = None,
         **kwargs,
     ):
         self.position_slice = None if position_slice is None else slice(*position_slice)
-        self.edge_flag_indices = None if edge_flag_indices is None else list(edge_flag_indices)
+        self.edge_flag_indices = None
+        if edge_flag_indices is not None:
+            group = kwargs["agent_group"]
+            if group not in edge_flag_indices:
+                raise ValueError(
+                    f"radius_gnn edge_flag_indices has no entry for group {group!r} (entries for "
+                    f"{sorted(edge_flag_indices)}): give every group the indices of its teammate flags"
+                )
+            self.edge_flag_indices = list(edge_flag_indices[group])
         self.conv_takes_edges = "edge_dim" in inspect.getfullargspec(gnn_class).args
         encoded_conv = functools.partial(
             EncodedConv,
@@ -267,7 +276,7 @@ class RadiusGnnConfig(GnnConfig):
     position_slice: Optional[Sequence[int]] = None
     encoder_num_cells: Sequence[int] = field(default_factory=lambda: [256, 256, 256])
     encoder_activation_class: Type[nn.Module] = nn.Tanh
-    edge_flag_indices: Optional[Sequence[int]] = None
+    edge_flag_indices: Optional[Dict[str, Sequence[int]]] = None
 
     def __post_init__(self):
         if self.topology not in TOPOLOGIES:
@@ -301,12 +310,13 @@ class RadiusGnnConfig(GnnConfig):
                 f"RadiusGnnConfig.edge_radius={self.edge_radius} needs the agents' positions: set "
                 "position_key (dict observations) or position_slice (flat ones), or edge_radius=None"
             )
-        if self.edge_flag_indices is not None and any(
-            not isinstance(i, int) or i < 0 for i in self.edge_flag_indices
+        if self.edge_flag_indices is not None and (
+            not isinstance(self.edge_flag_indices, Mapping)
+            or any(not isinstance(i, int) or i < 0 for v in self.edge_flag_indices.values() for i in v)
         ):
             raise ValueError(
-                f"RadiusGnnConfig.edge_flag_indices={self.edge_flag_indices!r}: expected a list of "
-                "non-negative ints (the agent's flags for its teammates) or None"
+                f"RadiusGnnConfig.edge_flag_indices={self.edge_flag_indices!r}: expected a dict group -> "
+                "list of non-negative ints (each group's flags for its teammates) or None"
             )
         if any(not isinstance(c, int) or c <= 0 for c in self.encoder_num_cells):
             raise ValueError(

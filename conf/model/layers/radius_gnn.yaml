@@ -29,7 +29,7 @@ position_slice: [2, 4]
 velocity_key: null
 vel_features: 0
 
-# Indices, in the agent's observation, of its visibility flags for its teammates (group order,
-# itself skipped): an edge j -> i is kept only where agent i's flag for j is set. null: no flags.
-# gaingain/simple_tag_3v3: tasks.simple_tag_3v3.teammate_flag_indices(group).
+# Per group, the indices in the agent's observation of its visibility flags for its teammates
+# (group order, itself skipped): an edge j -> i is kept only where agent i's flag for j is set;
+# e.g. {pursuer: [12, 17], evader: [27, 32]} (tasks.simple_tag_3v3.teammate_flag_indices). null: no flags.
 edge_flag_indices: null
