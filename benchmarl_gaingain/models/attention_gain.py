@@ -127,7 +127,7 @@ class AttentionGain(Model):
         num_cells: widths of the hidden attention layers; W = len(num_cells) + 1 layers.
         beta_class, chi_class, psi_class: the activations beta, chi, psi of eq:layers.
         comm_radius: neighbours are tokens at distance <= comm_radius; None = every token.
-        token_layout: "auto", "simple_tag", "flat" or "structured" (see ``tokens.py``).
+        token_layout: one of ``tokens.LAYOUTS`` ("auto" picks one; see ``tokens.py``).
         position_slice: [start, stop) of the agent's position in its input (flat layout).
         compile: run the forward pass through ``torch.compile``.
         zero_init_gains: initialise the last layer to zero, so that every gain starts at 0.
@@ -244,8 +244,9 @@ class AttentionGain(Model):
 
     def _infer_layout(self, shapes) -> str:
         """auto: structured for our scenarios' dict observations; an entity layout when the
-        groups are those it reads (simple_tag's, or our 3v3's) and the observation size fits
-        it; flat otherwise."""
+        groups are those it reads (simple_tag's, our 3v3's, or teams named by perimeter-defence
+        roles) and the observation size fits it; flat otherwise, with a warning when the groups
+        matched an entity layout whose observation did not."""
         if NEIGHBOUR_STATES in shapes:
             return "structured"
         flat_observation = "observation" in shapes and len(shapes["observation"]) == 1
@@ -255,7 +256,11 @@ class AttentionGain(Model):
                     layout_class(shapes["observation"][0], self.agent_group, self._group_sizes())
                     return name
                 except ValueError as mismatch:
-                    _log.info("attention_gain: not a %s observation (%s)", name, mismatch)
+                    _log.warning(
+                        "attention_gain token_layout=auto: the groups fit %r but the observation does not "
+                        "(%s); falling back to 'flat' (whole observations, teammates communicated); name "
+                        "token_layout to silence this", name, mismatch,
+                    )
         return "flat"
 
     def _outputs_loc_and_scale(self) -> bool:
