@@ -149,6 +149,15 @@ def rollout(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> Tensor
             raise ValueError(
                 f"{first.source} was trained on {first.task_name!r} but {player.source} on {player.task_name!r}"
             )
+        differing = sorted(
+            key for key in {*first.task_config, *player.task_config}
+            if first.task_config.get(key) != player.task_config.get(key)
+        )
+        if differing:
+            raise ValueError(
+                f"{first.source} and {player.source} were trained on different {first.task_name!r} games: "
+                f"{ {key: (first.task_config.get(key), player.task_config.get(key)) for key in differing} }"
+            )
     task = task_config_registry[first.task_name].get_task(first.task_config)
     env = task.get_env_fun(num_envs=episodes, continuous_actions=True, seed=seed, device="cpu")()
     by_group = {player.group: player for player in players}

@@ -1,5 +1,7 @@
 """Batched games between exported policies and the paired comparison on them."""
 
+import dataclasses
+
 import pytest
 import torch
 from benchmarl.algorithms import MappoConfig
@@ -97,3 +99,10 @@ def test_perimeter_comparison_needs_every_other_team(perimeter_policies):
         play_role(mlp["defender"], [], "defender", episodes=2, seed=0)
     with pytest.raises(ValueError, match="the attacker of task 'gaingain/perimeter_defence' is group 'attacker'"):
         play_role(mlp["defender"], [mlp["attacker"]], "attacker", episodes=2, seed=0)
+
+
+def test_players_of_different_games_are_refused(policies):
+    ours = policies["attention_gain"]
+    other_game = dataclasses.replace(ours["agent"], task_config={**ours["agent"].task_config, "num_landmarks": 4})
+    with pytest.raises(ValueError, match="different 'vmas/simple_tag' games: .*num_landmarks"):
+        play(ours["adversary"], other_game, episodes=2, seed=0)
