@@ -230,6 +230,12 @@ class PerimeterDefenceScenario(BaseScenario):
                 f"arena_bound={arena_bound}, capture_radius={capture_radius}"
             )
         self.teams = team_specs(teams)
+        for team, spec in self.teams.items():
+            if team_role(team) == "attacker" and spec.spawn_radius[0] <= protected_radius:
+                raise ValueError(
+                    f"perimeter_defence team {team!r}: spawn_radius={list(spec.spawn_radius)} starts inside "
+                    f"the protected disc (protected_radius={protected_radius}); attackers must spawn outside it"
+                )
         self.protected_radius = protected_radius
         self.capture_radius = capture_radius
         # VMAS shows at least +-viewer_zoom^2 around the origin.

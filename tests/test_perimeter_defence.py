@@ -110,6 +110,7 @@ def test_yaml_repeats_the_role_defaults():
         ({"attacker": {}, "goalie": {}}, "team 'goalie': a team name must be a role"),
         ({"attacker": {"n_agents": 0}, "defender": {}}, "n_agents=0"),
         ({"attacker": {"speed": 1.0}, "defender": {}}, r"unknown options \['speed'\]"),
+        ({"attacker": {"spawn_radius": [0.3, 1.0]}, "defender": {}}, "starts inside the protected disc"),
     ],
 )
 def test_bad_teams_are_named(teams, message):
