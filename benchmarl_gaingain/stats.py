@@ -1,4 +1,4 @@
-"""Paired statistics for the 3v3 pursuit-evasion architecture comparison.
+"""Statistics over episodes: paired sign tests between architectures, intervals of means.
 
 A candidate architecture and a challenged one play the same role against a
 fixed opponent on E episodes that share initial conditions episode by episode,
@@ -9,13 +9,16 @@ decisive (non-tied) episodes.
 
 from dataclasses import asdict, dataclass
 import math
+from typing import Tuple
 
 import numpy as np
 import torch
+from scipy import stats as scipy_stats
 from scipy.stats import binomtest
 from statsmodels.stats.proportion import proportion_confint
 
 ROLES = ("pursuer", "evader")
+CONFIDENCE = 0.95
 
 
 def _check_positions(name, pos):
@@ -176,3 +179,15 @@ def paired_test(candidate_metric, challenged_metric, role, alpha=0.05):
     """Sign test of the candidate against the challenged architecture in ``role``."""
     wins, losses, ties = paired_outcomes(candidate_metric, challenged_metric, role)
     return sign_test(wins, losses, alpha=alpha, ties=ties)
+
+
+def confidence_interval(values: np.ndarray, confidence: float = CONFIDENCE) -> Tuple[float, float]:
+    """Student-t interval of the mean over episodes (a point when every episode agrees)."""
+    mean = float(np.mean(values))
+    if len(values) < 2:
+        return math.nan, math.nan
+    sem = float(scipy_stats.sem(values))
+    if sem == 0:
+        return mean, mean
+    low, high = scipy_stats.t.interval(confidence, len(values) - 1, loc=mean, scale=sem)
+    return float(low), float(high)

@@ -123,7 +123,7 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
                 "seconds": time.perf_counter() - started,
                 "candidate_frames": candidate.frames,
                 "challenged_frames": challenged.frames,
-                "opponent_frames": opponents[0].frames,
+                "opponent_frames": "/".join(str(opponent.frames) for opponent in opponents),  # one per fixed team
             }
         )
     table = pd.DataFrame(rows)

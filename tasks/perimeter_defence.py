@@ -138,10 +138,15 @@ ROLE_DEFAULTS: Dict[str, TeamSpec] = {
 }
 
 
+def is_team_name(name: str) -> bool:
+    """Whether a team (or BenchMARL group) name starts with a role: "attacker", "defender_b"."""
+    return name.split("_")[0] in ROLES
+
+
 def team_role(team: str) -> str:
     """The role of a team (or BenchMARL group): the first word of its name."""
     role = team.split("_")[0]
-    if role not in ROLES:
+    if not is_team_name(team):
         raise ValueError(
             f"perimeter_defence team {team!r}: a team name must be a role {ROLES} or "
             f"'<role>_<suffix>' (e.g. 'attacker_fast')"

@@ -53,13 +53,6 @@ def test_link_failures_and_empty_teams_change_catches(policy_set):
     assert (no_pursuers == 0).all() and nominal.sum() > 0
 
 
-def test_confidence_interval_is_students_t():
-    low, high = robustness.confidence_interval(np.array([1.0, 2.0, 3.0, 4.0]))
-    half = 3.182446305284263 * np.std([1, 2, 3, 4], ddof=1) / 2  # t_{0.975, 3} x s / sqrt(4)
-    assert (low, high) == pytest.approx((2.5 - half, 2.5 + half))
-    assert robustness.confidence_interval(np.array([5.0, 5.0])) == (5.0, 5.0)
-
-
 def test_unknown_task_and_opponents_are_rejected(policy_set):
     with pytest.raises(ValueError, match="no robustness protocol for task 'vmas/balance'"):
         robustness.protocol_of("vmas/balance")

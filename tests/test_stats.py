@@ -6,6 +6,7 @@ import torch
 
 from benchmarl_gaingain.stats import (
     PairedTestResult,
+    confidence_interval,
     cumulative_catches,
     paired_outcomes,
     paired_test,
@@ -254,3 +255,10 @@ def test_paired_test_end_to_end_from_positions():
     assert (res.wins, res.losses, res.ties, res.n) == (1, 1, 1, 2)
     assert res.p_value == pytest.approx(upper_tail_by_hand(1, 2))  # 3/4
     assert not res.rejected
+
+
+def test_confidence_interval_is_students_t():
+    low, high = confidence_interval(np.array([1.0, 2.0, 3.0, 4.0]))
+    half = 3.182446305284263 * np.std([1, 2, 3, 4], ddof=1) / 2  # t_{0.975, 3} x s / sqrt(4)
+    assert (low, high) == pytest.approx((2.5 - half, 2.5 + half))
+    assert confidence_interval(np.array([5.0, 5.0])) == (5.0, 5.0)

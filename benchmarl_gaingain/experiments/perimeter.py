@@ -55,10 +55,10 @@ from statsmodels.stats.proportion import proportion_confint
 from tensordict import TensorDictBase
 
 from benchmarl_gaingain.evaluation import episode_metrics, rollout
-from benchmarl_gaingain.experiments.robustness import confidence_interval
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
+from benchmarl_gaingain.stats import confidence_interval
 from benchmarl_gaingain.tasks.perimeter_defence import TASK_NAME
 from benchmarl_gaingain.versions import package_versions
 

@@ -48,9 +48,9 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
-from scipy import stats as scipy_stats
 
 from benchmarl_gaingain import evaluation
+from benchmarl_gaingain.stats import CONFIDENCE, confidence_interval
 from benchmarl_gaingain.models.radius_gnn import RadiusGnn
 from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy
 from benchmarl_gaingain.tasks import perimeter_defence, simple_tag_3v3
@@ -59,7 +59,6 @@ from benchmarl_gaingain.versions import package_versions
 LINK_FAILURE_PROBABILITIES = (0.0, 0.1, 0.3, 0.5)
 QUICK_LINK_FAILURE_PROBABILITIES = (0.0, 0.5)
 QUICK_MAX_STEPS = 20  # --quick is a smoke run: short episodes
-CONFIDENCE = 0.95
 ALL_TEAMS = "all"
 NO_CHANGE = "none"
 
@@ -167,18 +166,6 @@ def play(policy_set: PolicySet, players: Mapping[str, str], overrides: Mapping, 
     team = [replace(policy_set.policies[players[g], g], task_config=task_config) for g in policy_set.groups]
     after_step = evaluation.rollout(team, episodes, seed)
     return evaluation.game_of(policy_set.task_name).metric(after_step, task_config).double().numpy()
-
-
-def confidence_interval(values: np.ndarray, confidence: float = CONFIDENCE) -> Tuple[float, float]:
-    """Student-t interval of the mean over episodes (a point when every episode agrees)."""
-    mean = float(np.mean(values))
-    if len(values) < 2:
-        return math.nan, math.nan
-    sem = float(scipy_stats.sem(values))
-    if sem == 0:
-        return mean, mean
-    low, high = scipy_stats.t.interval(confidence, len(values) - 1, loc=mean, scale=sem)
-    return float(low), float(high)
 
 
 def team_change_settings(team_sizes: Mapping[str, int], change_step: int, quick: bool) -> Dict[str, Dict]:
@@ -359,7 +346,7 @@ def plot(link_table: pd.DataFrame, team_table: pd.DataFrame, metric_name: str, p
         ax = axes[0, column]
         for offset, architecture in enumerate(architectures):
             rows = link_table[(link_table.role == role) & (link_table.architecture == architecture)]
-            x = rows.link_failure_probability + (offset - 1) * 0.006
+            x = rows.link_failure_probability + (offset - (len(architectures) - 1) / 2) * 0.006  # side by side
             ax.errorbar(x, rows["mean"], yerr=[rows["mean"] - rows.ci_low, rows.ci_high - rows["mean"]],
                         marker="o", capsize=3, label=LABELS.get(architecture, architecture))
         ax.set(xlabel="link failure probability p", ylabel=f"{metric_name} per episode", title=title)

@@ -22,7 +22,7 @@ from typing import Callable, Collection, Dict, Optional, Sequence, Tuple
 import torch
 from torch import Tensor
 
-from benchmarl_gaingain.tasks.perimeter_defence import ROLES as PERIMETER_ROLES, team_role
+from benchmarl_gaingain.tasks.perimeter_defence import ROLES as PERIMETER_ROLES, is_team_name, team_role
 
 LAYOUTS = ("auto", "simple_tag", "pursuit_evasion", "perimeter_defence", "flat", "structured")
 
@@ -294,14 +294,10 @@ def append_extra_tokens(tokens: Tokens, extras: Sequence[Tensor]) -> Tokens:
     )
 
 
-def _are_perimeter_teams(groups: Collection[str]) -> bool:
-    return all(group.split("_")[0] in PERIMETER_ROLES for group in groups)
-
-
 # Entity layouts by name, with a test of the BenchMARL groups that each one reads.
 ENTITY_LAYOUTS: Dict[str, Tuple[type, Callable[[Collection[str]], bool]]] = {
     SimpleTagLayout.name: (SimpleTagLayout, lambda groups: set(groups) == {"adversary", "agent"}),
     PursuitEvasionLayout.name: (PursuitEvasionLayout, lambda groups: set(groups) == {"pursuer", "evader"}),
     # any 2 to 6 teams named by their roles ("attacker", "defender_b", ...)
-    PerimeterDefenceLayout.name: (PerimeterDefenceLayout, _are_perimeter_teams),
+    PerimeterDefenceLayout.name: (PerimeterDefenceLayout, lambda groups: all(map(is_team_name, groups))),
 }
