@@ -175,9 +175,10 @@ class Disruptions:
         if not self.schedule:
             return
         before = self.active.clone()
+        n_active = {team: self._n_active(team) for team in self.schedule}
         for k, (team, rank) in enumerate(zip(self.teams, self.rank)):
-            if team in self.schedule:
-                self.active[:, k] = rank < self._n_active(team)
+            if team in n_active:
+                self.active[:, k] = rank < n_active[team]
         arriving = self.active & ~before
         for k, agent in enumerate(self.world.agents):
             pos = torch.where(arriving[:, k : k + 1], self.spawn[:, k], agent.state.pos)

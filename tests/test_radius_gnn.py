@@ -296,6 +296,20 @@ def test_a_dropped_link_cuts_the_edge_and_changes_the_actions():
     assert edge_set(plain, dropped) == edge_set(plain, obs)
 
 
+def test_a_one_sided_drop_cuts_only_the_edge_into_the_agent_that_lost_the_flag():
+    torch.manual_seed(0)
+    model = make_model(encoder_num_cells=[16], edge_flag_indices={GROUP: teammate_flag_indices(GROUP)})
+    obs = pursuer_observations()
+    linked = (obs[:, 0, 12] == 1) & (obs[:, 1, 12] == 1)
+    dropped = obs.clone()
+    dropped[:, 0, 8:13] = 0  # only pursuer_0 loses its view of pursuer_1
+    envs = linked.nonzero().flatten().tolist()
+    removed = edge_set(model, obs) - edge_set(model, dropped)
+    # edges are (source, target): pursuer_1 -> pursuer_0 goes, pursuer_0 -> pursuer_1 stays
+    assert removed == {(b * N_AGENTS + 1, b * N_AGENTS) for b in envs}
+    assert {(b * N_AGENTS, b * N_AGENTS + 1) for b in envs} <= edge_set(model, dropped)
+
+
 def test_edge_flag_indices_must_match_the_team_and_the_input():
     with pytest.raises(ValueError, match=r"expected 2 indices \(one per teammate\) in \[0, 33\)"):
         make_model(edge_flag_indices={GROUP: [12]})
