@@ -145,13 +145,12 @@ def is_team_name(name: str) -> bool:
 
 def team_role(team: str) -> str:
     """The role of a team (or BenchMARL group): the first word of its name."""
-    role = team.split("_")[0]
     if not is_team_name(team):
         raise ValueError(
             f"perimeter_defence team {team!r}: a team name must be a role {ROLES} or "
             f"'<role>_<suffix>' (e.g. 'attacker_fast')"
         )
-    return role
+    return team.split("_")[0]
 
 
 def team_specs(teams: Optional[Dict[str, dict]]) -> Dict[str, TeamSpec]:

@@ -50,9 +50,9 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from benchmarl_gaingain import evaluation
-from benchmarl_gaingain.stats import CONFIDENCE, confidence_interval
 from benchmarl_gaingain.models.radius_gnn import RadiusGnn
 from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy
+from benchmarl_gaingain.stats import CONFIDENCE, confidence_interval
 from benchmarl_gaingain.tasks import perimeter_defence, simple_tag_3v3
 from benchmarl_gaingain.versions import package_versions
 
