@@ -23,8 +23,9 @@ the spawn area grows with N). ``instance_seeds`` picks the mode:
 Game cost of robot i, the J_i of ``NavigationProblem.agent_costs``: at every step k < K
 (x_i - g_i)^T M (x_i - g_i) + u_i^T R u_i + sum_{j != i} C(d_ij), C(d) = beta (d - d_prox)^2 for
 d < d_prox (0 else), and on the last step also the terminal (x_i(K) - g_i)^T 100 M (...) and
-sum_j C(d_ij(K)); M = diag(1, 1, 1, 0) (any final heading), R = I, beta = 1e4 and d_prox = 0.5 are
-NavigationProblem's. ``info["game_cost"]`` is this unscaled stage cost. The reward is minus the
+sum_j C(d_ij(K)); M = diag(1, 1, 1, 0) (any final heading), R = I, d_prox = 0.5 and dt are
+NavigationProblem's, and beta is the task's ``proximity_weight`` (default 200, that of the public
+DP-iLQR code; see NavigationProblem for why not 1e4). ``info["game_cost"]`` is this unscaled stage cost. The reward is minus the
 stage cost over K L^2, so an episode's return is -J_i / (K L^2): minus the normalised cost
 J_i / L^2 that the experiments report (Table scalability normalises by the arena size), per step.
 L^2 because quadratic costs grow with squared distances, which grow as L^2 at constant density:
@@ -77,6 +78,14 @@ from benchmarl_gaingain.baselines.dp_ilqr import DTYPE, NavigationProblem, rando
 from benchmarl_gaingain.tasks.registry import GainGainClass, PackageTask, STEP_COUNT, TeamState
 
 GROUP = "robots"
+
+
+def task_instance(config: dict, seed: int) -> tuple[NavigationProblem, float]:
+    """Instance ``seed`` of the game a task config plays (its robots, horizon and proximity
+    weight), as the scenario builds it: (problem, arena side)."""
+    return random_instance(
+        config["n_agents"], seed, horizon=config["max_steps"], beta=config["proximity_weight"]
+    )
 
 
 def robot_names(n_agents: int) -> list[str]:
@@ -153,6 +162,7 @@ class UnicycleNavigationScenario(BaseScenario):
         comm_radius: float = 0.5,
         max_acceleration: float = 3.0,
         max_turn_rate: float = 2.0,
+        proximity_weight: float = 200.0,
     ) -> World:
         if n_agents < 2:
             raise ValueError(f"unicycle_navigation n_agents={n_agents!r}: expected at least 2 robots")
@@ -163,6 +173,8 @@ class UnicycleNavigationScenario(BaseScenario):
                 f"unicycle_navigation max_acceleration={max_acceleration!r}, max_turn_rate="
                 f"{max_turn_rate!r}: expected bounds > 0"
             )
+        if not proximity_weight >= 0:
+            raise ValueError(f"unicycle_navigation proximity_weight={proximity_weight!r}: expected a weight >= 0")
         self.random_mode = instance_seeds is None
         if self.random_mode:
             if random_pool_size < 1:
@@ -172,7 +184,9 @@ class UnicycleNavigationScenario(BaseScenario):
             seeds = [instance_seeds] if isinstance(instance_seeds, int) else list(instance_seeds)
             if not seeds:
                 raise ValueError("unicycle_navigation instance_seeds=[]: expected a seed, a list of seeds or null")
-        problems, sides = zip(*(random_instance(n_agents, seed, horizon=horizon) for seed in seeds))
+        problems, sides = zip(
+            *(random_instance(n_agents, seed, horizon=horizon, beta=proximity_weight) for seed in seeds)
+        )
         self.bank_starts = torch.stack([p.x0 for p in problems]).to(device)  # [I, N, 4]
         self.bank_goals = torch.stack([p.goals for p in problems]).to(device)
         self.arena_side = sides[0]  # the same for every instance of N robots

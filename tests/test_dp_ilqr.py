@@ -15,8 +15,9 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
 )
 
 # The proximity cost is a soft quadratic hinge with zero slope at d_prox, so an
-# optimal plan always grazes the disc by a little (about 1/beta); this is the
-# penetration we accept as "no violation".
+# optimal plan always grazes the disc by a little (about 1/beta); with the stiff
+# hinge below this is the penetration we accept as "no violation".
+STIFF_BETA = 1.0e4
 PENETRATION_TOLERANCE = 0.01
 
 
@@ -150,6 +151,7 @@ def test_centralized_head_on_swap_avoids_collision():
     problem = NavigationProblem(
         x0=torch.tensor([[-2.0, -offset, 0.0, 0.0], [2.0, offset, 0.0, math.pi]], dtype=DTYPE),
         goals=torch.tensor([[2.0, -offset, 0.0, 0.0], [-2.0, offset, 0.0, math.pi]], dtype=DTYPE),
+        beta=STIFF_BETA,
     )
     result = ilqr(problem)
     metrics = trajectory_metrics(problem, result.xs)
@@ -158,8 +160,13 @@ def test_centralized_head_on_swap_avoids_collision():
     assert metrics.all_reached
 
 
-def test_dp_ilqr_matches_centralized_on_seven_robots():
-    problem, _ = random_instance(7, seed=0)
+@pytest.mark.parametrize(
+    "beta, penetration_tolerance",
+    # The default hinge (the public DP-iLQR code's weight) lets plans graze deeper.
+    [(STIFF_BETA, PENETRATION_TOLERANCE), (NavigationProblem.beta, 0.1)],
+)
+def test_dp_ilqr_matches_centralized_on_seven_robots(beta, penetration_tolerance):
+    problem, _ = random_instance(7, seed=0, beta=beta)
     centralized = ilqr(problem)
     max_rounds = 4
     distributed = dp_ilqr(problem, max_rounds=max_rounds)
@@ -171,5 +178,5 @@ def test_dp_ilqr_matches_centralized_on_seven_robots():
     assert any(final_round.graph.values())
     assert min(len(s.agents) for s in final_round.subproblems) < problem.n_agents
     assert distributed.potential <= 1.01 * centralized.cost
-    assert metrics.min_distance >= problem.d_prox - PENETRATION_TOLERANCE
+    assert metrics.min_distance >= problem.d_prox - penetration_tolerance
     assert metrics.all_reached

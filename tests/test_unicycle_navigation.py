@@ -55,9 +55,10 @@ def forward_controls(n_envs: int, n_agents: int, horizon: int) -> torch.Tensor:
     return us
 
 
-def test_dynamics_and_reward_are_dp_ilqr_rollout_and_cost():
+@pytest.mark.parametrize("proximity_weight", [200.0, 1.0e4])
+def test_dynamics_and_reward_are_dp_ilqr_rollout_and_cost(proximity_weight):
     seeds, n_agents = [3, 4, 5], 7
-    env = make_env(len(seeds), instance_seeds=seeds, n_agents=n_agents)
+    env = make_env(len(seeds), instance_seeds=seeds, n_agents=n_agents, proximity_weight=proximity_weight)
     horizon = env.scenario.horizon
     us = forward_controls(len(seeds), n_agents, horizon)
     td = env.reset()
@@ -75,7 +76,7 @@ def test_dynamics_and_reward_are_dp_ilqr_rollout_and_cost():
 
     violations = 0
     for b, seed in enumerate(seeds):
-        problem, side = random_instance(n_agents, seed, horizon=horizon)
+        problem, side = random_instance(n_agents, seed, horizon=horizon, beta=proximity_weight)
         xs = problem.rollout(us[b].to(DTYPE))
         torch.testing.assert_close(states[b], xs, rtol=0, atol=1e-10)
         costs = problem.agent_costs(xs, us[b].to(DTYPE))

@@ -73,10 +73,14 @@ class NavigationProblem:
     The hinge C has zero slope at d_prox, so an optimal plan always grazes
     the disc: a pair that has to pass close settles where the pair gradient
     2 beta (d_prox - d) balances the goal terms, i.e. a penetration of order
-    1 / beta.  beta = 1e4 keeps that to a few millimetres on the random
-    instances (beta = 1e3 leaves 1-2 cm) while iLQR still converges in 5-30
-    iterations; on much denser arenas than `random_instance` makes, 1e4 can
-    trap iLQR in a poor local minimum.
+    1 / beta.  The default beta = 200 is the proximity weight of the public
+    DP-iLQR code (labicon/dp-ilqr, ``GameCost.PROX_WEIGHT``): on the 7-robot
+    evaluation instances DP-iLQR then passes at least 0.40 m apart (1e4 keeps
+    that to a few millimetres).  A stiffer hinge is no harder for iLQR, which
+    knows every robot's plan, but it is for a learned policy that, with
+    r_comm = d_prox, sees a neighbour only once inside its disc: at beta = 1e4
+    contacts outweighed the goal terms and MAPPO did not learn (README,
+    navigation).
     """
 
     x0: torch.Tensor
@@ -86,7 +90,7 @@ class NavigationProblem:
     M: torch.Tensor = field(default_factory=lambda: _goal_weight(1.0))
     R: torch.Tensor = field(default_factory=lambda: torch.eye(CONTROL_DIM, dtype=DTYPE))
     M_terminal: torch.Tensor = field(default_factory=lambda: _goal_weight(100.0))
-    beta: float = 1.0e4
+    beta: float = 200.0
     d_prox: float = 0.5
 
     @property

@@ -60,7 +60,6 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
     ILQRSettings,
     NavigationProblem,
     dp_ilqr,
-    random_instance,
     trajectory_metrics,
 )
 from benchmarl_gaingain.models import AttentionGainConfig
@@ -71,6 +70,7 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
     UnicycleNavigationClass,
     UnicycleNavigationTask,
     nearest_distances,
+    task_instance,
 )
 from benchmarl_gaingain.versions import package_versions
 
@@ -137,10 +137,8 @@ class Plan:
 
 def instance_plans(task: UnicycleNavigationClass, controls: Sequence[torch.Tensor]) -> list[Plan]:
     """Plans on the task's fixed instances, in env order."""
-    n_agents, horizon = task.config["n_agents"], task.config["max_steps"]
     return [
-        Plan(*random_instance(n_agents, seed, horizon=horizon), us)
-        for seed, us in zip(task.config["instance_seeds"], controls)
+        Plan(*task_instance(task.config, seed), us) for seed, us in zip(task.config["instance_seeds"], controls)
     ]
 
 
@@ -311,7 +309,7 @@ def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: st
     policy_file = export_group_policies(experiment, policy_dir)[GROUP]
     training_seconds = time.perf_counter() - start
 
-    problems = [random_instance(TRAINING_AGENTS, seed, horizon=horizon) for seed in seeds]
+    problems = [task_instance(evaluator.task.config, seed) for seed in seeds]
     ilqr_rows, ilqr_plans = solve_dp_ilqr(problems, settings.ilqr_budgets)
     table = pd.DataFrame(evaluator.rows + ilqr_rows)
     table.to_csv(results_dir / "comparison.csv", index=False)

@@ -17,3 +17,6 @@ comm_radius: 0.5
 # Control bounds, |acceleration| in m/s^2 and |turn rate| in rad/s; VMAS clamps to them.
 max_acceleration: 3.0
 max_turn_rate: 2.0
+# beta of the proximity cost beta (d - d_prox)^2 for d < d_prox. 200 is the public DP-iLQR code's
+# weight; 1e4 keeps DP-iLQR's plans millimetres from d_prox, but MAPPO did not learn with it.
+proximity_weight: 200.0
