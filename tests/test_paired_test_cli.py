@@ -93,7 +93,7 @@ def test_random_reference_from_the_command_line(policy_folder, tmp_path, monkeyp
 def test_committed_mappo_pursuers_beat_random_ones(tmp_path):
     paired_test = load_script()
     folder = SCRIPT.parents[1] / "policies" / "mappo"
-    # 48 episodes: ours' 150k-frame pursuers tie a quarter of them (few catches against ours' evaders)
+    # 48 episodes: ours' pursuers tie some of them (a tenth at 300k frames: ours' evaders are rarely caught)
     table = paired_test.run_against_random(folder, episodes=48, seed=0, out=tmp_path)
     assert (tmp_path / "trained_vs_random.csv").exists() and len(table) == 6
     assert ((table["wins"] + table["losses"] + table["ties"]) == 48).all()
