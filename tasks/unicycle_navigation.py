@@ -25,9 +25,10 @@ Game cost of robot i, the J_i of ``NavigationProblem.agent_costs``: at every ste
 d < d_prox (0 else), and on the last step also the terminal (x_i(K) - g_i)^T 100 M (...) and
 sum_j C(d_ij(K)); M = diag(1, 1, 1, 0) (any final heading), R = I, d_prox = 0.5 and dt are
 NavigationProblem's, and beta is the task's ``proximity_weight`` (default 200, that of the public
-DP-iLQR code; see NavigationProblem for why not 1e4). ``info["game_cost"]`` is this unscaled stage cost. The reward is minus the
-stage cost over K L^2, so an episode's return is -J_i / (K L^2): minus the normalised cost
-J_i / L^2 that the experiments report (Table scalability normalises by the arena size), per step.
+DP-iLQR code; see NavigationProblem for why not 1e4). ``info["game_cost"]`` is this unscaled
+stage cost. The reward is minus the stage cost over K L^2, so an episode's return is
+-J_i / (K L^2): minus the normalised cost J_i / L^2 that the experiments report (Table
+scalability normalises by the arena size), per step.
 L^2 because quadratic costs grow with squared distances, which grow as L^2 at constant density:
 rewards keep their scale for every N. K because BenchMARL's PPO normalises neither rewards nor
 advantages and the critic's outputs start of order 1: with returns of order 100 its fit had not
@@ -162,7 +163,7 @@ class UnicycleNavigationScenario(BaseScenario):
         comm_radius: float = 0.5,
         max_acceleration: float = 3.0,
         max_turn_rate: float = 2.0,
-        proximity_weight: float = 200.0,
+        proximity_weight: float = NavigationProblem.beta,
     ) -> World:
         if n_agents < 2:
             raise ValueError(f"unicycle_navigation n_agents={n_agents!r}: expected at least 2 robots")
