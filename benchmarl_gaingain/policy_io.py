@@ -235,7 +235,9 @@ class UniformRandomActions(TensorDictModuleBase):
     actions] instead of one per environment of the rollout, and is not a TensorDictModule
     that a TensorDictSequential of group policies can hold. The draws come in a fixed number
     per step, so one seed replays the same actions; VMAS keeps its own random state apart,
-    so the scenario's draws are the same as with any other player.
+    so the scenario's draws are the same as with any other player. ``restart`` rewinds the
+    stream to the seed: every game of ``evaluation.rollout`` starts there, so a random fixed
+    opponent plays the same actions against both sides of a paired comparison.
     """
 
     def __init__(self, group: str, action_spec: Bounded, seed: int):
@@ -249,7 +251,11 @@ class UniformRandomActions(TensorDictModuleBase):
         self.out_keys = [(group, "action")]
         self.register_buffer("low", action_spec.space.low.clone())
         self.register_buffer("high", action_spec.space.high.clone())
+        self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
+
+    def restart(self) -> None:
+        self.generator.manual_seed(self.seed)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         # [*environments, agents, actions]; the bounds broadcast over the environments
@@ -260,7 +266,7 @@ class UniformRandomActions(TensorDictModuleBase):
 def random_like(trained: LoadedPolicy, seed: int) -> LoadedPolicy:
     """A player of ``trained``'s group, task and action bounds whose actions are uniformly
     random (``UniformRandomActions``, frames 0, model name "random"): the baseline of "better
-    than random". One player draws one stream: build a fresh one to replay a seed."""
+    than random". Each game it plays starts its stream from ``seed`` again."""
     action_spec = trained.experiment.action_spec[trained.group, "action"]
     return replace(
         trained,

@@ -25,7 +25,10 @@ reference player in its role (challenged), the other roles played by the trained
 the same architecture, and write trained_vs_untrained.csv (the architecture with fresh weights;
 an untrained attention_gain with zero_init_gains stands still) and trained_vs_random.csv
 (actions uniformly random within the group's bounds, seeded from --seed) next to
-paired_tests.csv, with the same columns.
+paired_tests.csv, with the same columns. With --reference-opponents all, each trained policy
+meets its reference player facing every architecture's trained opponents and random ones, one
+row per opponent: teams trained together can be fitted to each other, so a policy that loses to
+random actions against its own opponent may still beat them against every other.
 """
 
 from __future__ import annotations
@@ -147,18 +150,42 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
     return table
 
 
+REFERENCE_OPPONENTS = ("own", "all")
+
+
+def reference_opponents(policies: dict, architecture: str, role: str, which: str, seed: int) -> list:
+    """The fixed teams a trained policy meets its reference player against: ``own``, those of
+    its architecture; ``all``, those of every architecture, then random players (seeded)."""
+    if which not in REFERENCE_OPPONENTS:
+        raise ValueError(f"reference opponents must be one of {REFERENCE_OPPONENTS}, got {which!r}")
+    if which == "own":
+        return [fixed_teams(policies, architecture, role)]
+    trained = [fixed_teams(policies, other, role) for other in (CANDIDATE, *CHALLENGED)]
+    return [*trained, [random_like(team, seed + index) for index, team in enumerate(trained[0])]]
+
+
 def run_against_baseline(
-    folder: Path, episodes: int, seed: int, out: Path, baseline: str, policies: Optional[dict] = None
+    folder: Path,
+    episodes: int,
+    seed: int,
+    out: Path,
+    baseline: str,
+    policies: Optional[dict] = None,
+    opponents: str = "own",
 ) -> pd.DataFrame:
     """Each trained policy against the ``baseline`` player (:data:`BASELINES`, built with seed
-    + 1) in its role, facing the trained opponents of the same architecture; writes
-    trained_vs_<baseline>.csv."""
+    + 1) in its role, facing the :func:`reference_opponents` (random ones seeded with seed + 2);
+    writes trained_vs_<baseline>.csv."""
     build, label = BASELINES[baseline]
     policies = policies or load_folder(folder)
+    plan = [
+        (architecture, role, trained, teams)
+        for (architecture, role), trained in sorted(policies.items())
+        for teams in reference_opponents(policies, architecture, role, opponents, seed + 2)
+    ]
     rows = []
-    for (architecture, role), trained in tqdm(sorted(policies.items()), desc=f"trained vs {baseline} {folder}"):
-        opponents = fixed_teams(policies, architecture, role)
-        comparison = compare_role(trained, build(trained, seed + 1), opponents, role, episodes, seed)
+    for architecture, role, trained, teams in tqdm(plan, desc=f"trained vs {baseline} {folder}"):
+        comparison = compare_role(trained, build(trained, seed + 1), teams, role, episodes, seed)
         rows.append({**comparison.to_row(), "challenged": label(architecture), "trained_frames": trained.frames})
     table = pd.DataFrame(rows)
     out.mkdir(parents=True, exist_ok=True)
@@ -167,15 +194,17 @@ def run_against_baseline(
 
 
 def run_against_untrained(
-    folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None
+    folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None, opponents: str = "own"
 ) -> pd.DataFrame:
     """Is training better than random weights? (untrained copies of each architecture)"""
-    return run_against_baseline(folder, episodes, seed, out, "untrained", policies)
+    return run_against_baseline(folder, episodes, seed, out, "untrained", policies, opponents)
 
 
-def run_against_random(folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None) -> pd.DataFrame:
+def run_against_random(
+    folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None, opponents: str = "own"
+) -> pd.DataFrame:
     """Is training better than random actions? (uniform within the action bounds)"""
-    return run_against_baseline(folder, episodes, seed, out, "random", policies)
+    return run_against_baseline(folder, episodes, seed, out, "random", policies, opponents)
 
 
 def plot(table: pd.DataFrame, path: Path, title: str) -> None:
@@ -220,6 +249,11 @@ def main() -> None:
     parser.add_argument(
         "--against-random", action="store_true", help="also test each trained policy against uniformly random actions"
     )
+    parser.add_argument(
+        "--reference-opponents", choices=REFERENCE_OPPONENTS, default="own",
+        help="opponents of the --against-* tests: the same architecture's trained teams (own), or every "
+        "architecture's and random ones (all)",
+    )
     args = parser.parse_args()
 
     single = (args.role, args.candidate, args.challenged, args.opponent)
@@ -246,8 +280,10 @@ def main() -> None:
         metric = game_of(folder_task(policies)).metric_name
         means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]
         for baseline in (name for name in BASELINES if getattr(args, f"against_{name}")):
-            against = run_against_baseline(folder, args.episodes, args.seed, out, baseline, policies)
-            print(against[["role", "candidate", "challenged", *means, "win_rate", "p_value", "rejected"]].to_string(index=False))
+            against = run_against_baseline(
+                folder, args.episodes, args.seed, out, baseline, policies, args.reference_opponents
+            )
+            print(against[["role", "candidate", "challenged", "opponent", *means, "win_rate", "p_value", "rejected"]].to_string(index=False))
 
 
 if __name__ == "__main__":

@@ -90,6 +90,17 @@ def test_random_reference_from_the_command_line(policy_folder, tmp_path, monkeyp
     assert ((random["wins"] + random["losses"] + random["ties"]) == 4).all()
 
 
+def test_reference_tests_against_every_opponent(policy_folder, tmp_path):
+    paired_test = load_script()
+    table = paired_test.run_against_random(policy_folder, episodes=4, seed=0, out=tmp_path, opponents="all")
+    assert len(table) == 6 * 4  # (architecture, role) x (3 trained opponents + random ones)
+    for _, rows in table.groupby(["candidate", "role"]):
+        assert sorted(rows["opponent"]) == ["attention_gain", "mlp", "radius_gnn", "random"]
+    assert ((table["wins"] + table["losses"] + table["ties"]) == 4).all()
+    with pytest.raises(ValueError, match="must be one of \\('own', 'all'\\), got 'some'"):
+        paired_test.run_against_random(policy_folder, episodes=4, seed=0, out=tmp_path, opponents="some")
+
+
 def test_committed_mappo_pursuers_beat_random_ones(tmp_path):
     paired_test = load_script()
     folder = SCRIPT.parents[1] / "policies" / "mappo"

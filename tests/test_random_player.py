@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical
 
-from benchmarl_gaingain.evaluation import play_role
+from benchmarl_gaingain.evaluation import compare_role, play_role
 from benchmarl_gaingain.policy_io import UniformRandomActions, load_group_policy, random_like
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies" / "mappo" / "attention_gain"
@@ -67,6 +67,15 @@ def test_random_games_are_reproducible_and_lose_to_the_trained_pursuer(trained):
     assert torch.equal(random_catches, play_role(random_like(trained["pursuer"], seed=1), evader, "pursuer", episodes=16, seed=0))
     trained_catches = play_role(trained["pursuer"], evader, "pursuer", episodes=16, seed=0)
     assert trained_catches.float().mean() > random_catches.float().mean()
+
+
+def test_a_random_opponent_replays_its_actions_for_both_sides_of_a_comparison(trained):
+    # the same pursuer on both sides: every episode ties only if the random evaders act the same in both games
+    evaders = [random_like(trained["evader"], seed=5)]
+    same = compare_role(trained["pursuer"], trained["pursuer"], evaders, "pursuer", episodes=32, seed=0)
+    assert (same.result.wins, same.result.losses, same.result.ties) == (0, 0, 32)
+    catches = play_role(trained["pursuer"], evaders, "pursuer", episodes=32, seed=0)
+    assert catches.sum() > 0  # the evaders do get caught, so the ties are not all 0-0 by default
 
 
 def test_unbounded_actions_are_refused_by_name():
