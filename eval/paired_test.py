@@ -65,6 +65,8 @@ BASELINES: Dict[str, Tuple[Callable[[LoadedPolicy, int], LoadedPolicy], Callable
     "untrained": (untrained_like, lambda architecture: f"untrained {architecture}"),
     "random": (random_like, lambda architecture: "random"),
 }
+# Opponents of the reference tests: each architecture's own trained teams, or every architecture's and random ones.
+REFERENCE_OPPONENTS = ("own", "all")
 
 
 def load_folder(folder: Path) -> dict:
@@ -150,9 +152,6 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
     return table
 
 
-REFERENCE_OPPONENTS = ("own", "all")
-
-
 def reference_opponents(policies: dict, architecture: str, role: str, which: str, seed: int) -> list:
     """The fixed teams a trained policy meets its reference player against: ``own``, those of
     its architecture; ``all``, those of every architecture, then random players (seeded)."""
@@ -190,6 +189,7 @@ def run_against_baseline(
     table = pd.DataFrame(rows)
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / f"trained_vs_{baseline}.csv", index=False)
+    plot_reference(table, out / f"trained_vs_{baseline}.png", title=f"{folder.name}: trained vs {baseline} ({episodes} paired episodes)")
     return table
 
 
@@ -225,6 +225,24 @@ def plot(table: pd.DataFrame, path: Path, title: str) -> None:
         ax.set_title(f"ours as {role}")
     axes[0, 0].set_ylabel("win rate of ours (95% Wilson CI); * p < 0.05")
     fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_reference(table: pd.DataFrame, path: Path, title: str) -> None:
+    """Win rate of each trained policy (row) over its reference player, per fixed opponent (column)."""
+    rates = table.pivot_table(index=["role", "candidate"], columns="opponent", values="win_rate", sort=False)
+    rejected = table.pivot_table(index=["role", "candidate"], columns="opponent", values="rejected", sort=False)
+    fig, ax = plt.subplots(figsize=(1.3 * rates.shape[1] + 3.5, 0.5 * rates.shape[0] + 1.8))
+    image = ax.imshow(rates.to_numpy(dtype=float), cmap="RdBu", vmin=0, vmax=1, aspect="auto")
+    for (row, column), rate in pd.DataFrame(rates.to_numpy()).stack().items():
+        star = "*" if rejected.iloc[row, column] else ""
+        ax.text(column, row, f"{rate:.2f}{star}", ha="center", va="center", fontsize=9)
+    ax.set_xticks(range(rates.shape[1]), [f"opp.\n{LABELS.get(c, c)}" for c in rates.columns], fontsize=8)
+    ax.set_yticks(range(rates.shape[0]), [f"{LABELS.get(c, c)} {role}" for role, c in rates.index], fontsize=8)
+    fig.colorbar(image, ax=ax, label="win rate of the trained policy; * p < 0.05")
+    ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -97,6 +97,7 @@ def test_reference_tests_against_every_opponent(policy_folder, tmp_path):
     for _, rows in table.groupby(["candidate", "role"]):
         assert sorted(rows["opponent"]) == ["attention_gain", "mlp", "radius_gnn", "random"]
     assert ((table["wins"] + table["losses"] + table["ties"]) == 4).all()
+    assert (tmp_path / "trained_vs_random.png").stat().st_size > 0
     with pytest.raises(ValueError, match="must be one of \\('own', 'all'\\), got 'some'"):
         paired_test.run_against_random(policy_folder, episodes=4, seed=0, out=tmp_path, opponents="some")
 
