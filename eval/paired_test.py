@@ -25,10 +25,11 @@ reference player in its role (challenged), the other roles played by the trained
 the same architecture, and write trained_vs_untrained.csv (the architecture with fresh weights;
 an untrained attention_gain with zero_init_gains stands still) and trained_vs_random.csv
 (actions uniformly random within the group's bounds, seeded from --seed) next to
-paired_tests.csv, with the same columns. With --reference-opponents all, each trained policy
-meets its reference player facing every architecture's trained opponents and random ones, one
-row per opponent: teams trained together can be fitted to each other, so a policy that loses to
-random actions against its own opponent may still beat them against every other.
+paired_tests.csv, with the same columns, each with a heatmap (trained_vs_<baseline>.png). With
+--reference-opponents all, each trained policy meets its reference player facing every
+architecture's trained opponents and random ones, one row per opponent: teams trained together
+can be fitted to each other, so a policy that loses to random actions against its own opponent
+may still beat them against every other.
 """
 
 from __future__ import annotations
