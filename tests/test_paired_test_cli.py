@@ -105,7 +105,7 @@ def test_reference_tests_against_every_opponent(policy_folder, tmp_path):
 def test_committed_mappo_pursuers_beat_random_ones(tmp_path):
     paired_test = load_script()
     folder = SCRIPT.parents[1] / "policies" / "mappo"
-    # 48 episodes: ours' pursuers tie some of them (a tenth at 300k frames: ours' evaders are rarely caught)
+    # 48 episodes: ours' pursuers tie some of them (a tenth at 450k frames: 55 of 500 in trained_vs_random.csv)
     table = paired_test.run_against_random(folder, episodes=48, seed=0, out=tmp_path)
     assert (tmp_path / "trained_vs_random.csv").exists() and len(table) == 6
     assert ((table["wins"] + table["losses"] + table["ties"]) == 48).all()
