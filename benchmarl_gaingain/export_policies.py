@@ -1,45 +1,161 @@
 """Export trained BenchMARL runs as policy files: policies/<algorithm>/<architecture>/<group>.pt
 
     python -m benchmarl_gaingain.export_policies multirun/2026-12-13/10-00-00 --out policies
+    python -m benchmarl_gaingain.export_policies RUNS --out policies --select better-than-random
 
-Every folder below the given ones that holds BenchMARL checkpoints is one run; its latest
-checkpoint is reloaded (with the hydra config saved next to it) and each group's policy is
-written with its task, algorithm and model configs and the frames it was trained for.
+Every folder below the given ones that holds BenchMARL checkpoints is one run. Its checkpoint is
+reloaded (with the hydra config saved next to it) and each group's policy is written with its
+task, algorithm and model configs and the frames it was trained for.
+
+Which checkpoint (``--select``):
+
+- ``latest``: the last one the run wrote.
+- ``better-than-random``: the latest checkpoint at which every team beats a player of uniformly
+  random actions in its role (one-sided sign test, H0 rejected at ``--alpha``), facing the teams
+  trained with it and facing random teams, on ``--validation-episodes`` paired episodes from
+  ``--validation-seed`` (apart from the paired tests' seed 0, so the selection does not see the
+  test episodes). Self-play does not improve monotonically: teams trained together fit each other,
+  and a MAPPO policy can let its exploration scale grow until its deterministic action (the one the
+  tests play) no longer says what the stochastic policy does. The checkpoints are tried from the
+  latest back; every one tried is a row group of ``selection.csv`` next to the exported files, and
+  ``selection.json`` gives the command, the seeds and the chosen frames. A run with no checkpoint
+  that passes is an error naming the run and its table.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from pathlib import Path
-from typing import Dict, List
+from typing import Callable, Dict, List, Sequence, Tuple
 
+import pandas as pd
 from benchmarl.hydra_config import reload_experiment_from_file
+from tqdm import tqdm
 
-from benchmarl_gaingain.policy_io import export_group_policies, model_name
+from benchmarl_gaingain.evaluation import compare_role, game_roles
+from benchmarl_gaingain.policy_io import LoadedPolicy, export_group_policies, load_group_policy, model_name, random_like
+from benchmarl_gaingain.versions import package_versions
+
+SELECTIONS = ("latest", "better-than-random")
+SCRATCH = Path("/tmp/benchmarl_gaingain_selection")
+Teams = Dict[str, LoadedPolicy]  # role -> the policy playing it
 
 
-def latest_checkpoints(roots: List[Path]) -> List[Path]:
-    runs = {}
+class NoCheckpointBetterThanRandom(ValueError):
+    """No checkpoint of a run passed; ``table`` holds every test of every checkpoint tried."""
+
+    def __init__(self, message: str, table: pd.DataFrame):
+        super().__init__(message)
+        self.table = table
+
+
+def run_checkpoints(roots: List[Path]) -> Dict[Path, List[Path]]:
+    """Every run folder below ``roots`` -> its checkpoints, oldest first."""
+    runs: Dict[Path, List[Tuple[int, Path]]] = {}
     for root in roots:
         if not root.exists():
             raise FileNotFoundError(f"run folder {root} does not exist")
         for checkpoint in root.rglob("checkpoints/checkpoint_*.pt"):
             frames = int(checkpoint.stem.removeprefix("checkpoint_"))
-            run = checkpoint.parent.parent
-            if run not in runs or frames > runs[run][0]:
-                runs[run] = (frames, checkpoint)
+            runs.setdefault(checkpoint.parent.parent, []).append((frames, checkpoint))
     if not runs:
         raise FileNotFoundError(f"no BenchMARL checkpoints (checkpoints/checkpoint_*.pt) under {roots}")
-    return [checkpoint for _, checkpoint in sorted(runs.values(), key=lambda fc: str(fc[1]))]
+    return {run: [checkpoint for _, checkpoint in sorted(found)] for run, found in sorted(runs.items())}
 
 
-def export_runs(roots: List[Path], out: Path) -> Dict[Path, Dict[str, Path]]:
+def latest_checkpoints(roots: List[Path]) -> List[Path]:
+    return [checkpoints[-1] for checkpoints in run_checkpoints(roots).values()]
+
+
+def against_random(teams: Teams, episodes: int, seed: int, alpha: float = 0.05) -> pd.DataFrame:
+    """Each team against a random player in its role (seeded seed + 1), facing the other teams as
+    given ("co-trained") and as random players (seeded seed + 2 + index, "random"), one row each."""
+    rows = []
+    for role, trained in teams.items():
+        others = [team for other, team in teams.items() if other != role]
+        facing = {"co-trained": others, "random": [random_like(team, seed + 2 + index) for index, team in enumerate(others)]}
+        for label, opponents in facing.items():
+            comparison = compare_role(trained, random_like(trained, seed + 1), opponents, role, episodes, seed, alpha)
+            rows.append({**comparison.to_row(), "opponent": label})
+    return pd.DataFrame(rows)
+
+
+def select_better_than_random(
+    candidates: Sequence[Tuple[int, Callable[[], Teams]]], episodes: int, seed: int, alpha: float = 0.05
+) -> Tuple[int, pd.DataFrame]:
+    """The latest of ``candidates`` ((frames, loader of its teams), oldest first) at which every
+    team beats random players (:func:`against_random`), and the table of every candidate tried,
+    latest first; :class:`NoCheckpointBetterThanRandom` when none passes."""
+    tables = []
+    for frames, load_teams in tqdm(list(reversed(candidates)), desc="checkpoints, latest first"):
+        table = against_random(load_teams(), episodes, seed, alpha).assign(frames=frames)
+        tables.append(table)
+        if table["rejected"].all():
+            return frames, pd.concat(tables, ignore_index=True)
+    raise NoCheckpointBetterThanRandom(
+        f"no checkpoint has every team better than random (frames tried: {[frames for frames, _ in candidates]})",
+        pd.concat(tables, ignore_index=True),
+    )
+
+
+def checkpoint_teams(checkpoint: Path, scratch: Path) -> Teams:
+    """Every team of a checkpoint by role, reloaded through exported policy files."""
+    files = export_group_policies(reload_experiment_from_file(str(checkpoint)), scratch / checkpoint.stem)
+    policies = [load_group_policy(path, scratch=scratch) for path in files.values()]
+    roles = {group: role for role, group in game_roles(policies[0]).items()}
+    return {roles[policy.group]: policy for policy in policies}
+
+
+def export_runs(
+    roots: List[Path],
+    out: Path,
+    select: str = "latest",
+    validation_episodes: int = 200,
+    validation_seed: int = 1000,
+    alpha: float = 0.05,
+) -> Dict[Path, Dict[str, Path]]:
+    if select not in SELECTIONS:
+        raise ValueError(f"select must be one of {SELECTIONS}, got {select!r}")
     written = {}
-    for checkpoint in latest_checkpoints(roots):
+    for run, checkpoints in run_checkpoints(roots).items():
+        table = None
+        if select == "better-than-random":
+            candidates = [
+                (int(checkpoint.stem.removeprefix("checkpoint_")), lambda c=checkpoint: checkpoint_teams(c, SCRATCH))
+                for checkpoint in checkpoints
+            ]
+            try:
+                frames, table = select_better_than_random(candidates, validation_episodes, validation_seed, alpha)
+            except NoCheckpointBetterThanRandom as error:
+                failed = run / "selection.csv"
+                error.table.to_csv(failed, index=False)
+                raise NoCheckpointBetterThanRandom(f"run {run}: {error}; every test is in {failed}", error.table) from None
+            checkpoint = next(c for c in checkpoints if c.stem == f"checkpoint_{frames}")
+        else:
+            checkpoint = checkpoints[-1]
         experiment = reload_experiment_from_file(str(checkpoint))
         algorithm = type(experiment.algorithm_config).__name__.removesuffix("Config").lower()
         folder = out / algorithm / model_name(experiment.model_config)
         written[checkpoint] = export_group_policies(experiment, folder)
+        if table is not None:
+            table.to_csv(folder / "selection.csv", index=False)
+            (folder / "selection.json").write_text(
+                json.dumps(
+                    {
+                        "command": " ".join(["python", "-m", "benchmarl_gaingain.export_policies", *sys.argv[1:]]),
+                        "run": str(run),
+                        "selected_frames": experiment.total_frames,
+                        "checkpoints_frames": [int(c.stem.removeprefix("checkpoint_")) for c in checkpoints],
+                        "validation_episodes": validation_episodes,
+                        "validation_seed": validation_seed,
+                        "alpha": alpha,
+                        "versions": package_versions(),
+                    },
+                    indent=2,
+                )
+            )
         print(f"{checkpoint} ({experiment.total_frames} frames) -> {folder}")
     return written
 
@@ -48,8 +164,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="hydra run or multirun folders")
     parser.add_argument("--out", type=Path, default=Path("policies"))
+    parser.add_argument("--select", choices=SELECTIONS, default="latest", help="which checkpoint of each run")
+    parser.add_argument("--validation-episodes", type=int, default=200)
+    parser.add_argument("--validation-seed", type=int, default=1000)
+    parser.add_argument("--alpha", type=float, default=0.05)
     args = parser.parse_args()
-    export_runs(args.runs, args.out)
+    export_runs(args.runs, args.out, args.select, args.validation_episodes, args.validation_seed, args.alpha)
 
 
 if __name__ == "__main__":
