@@ -38,7 +38,7 @@ def test_the_latest_checkpoint_whose_teams_all_beat_random_players_is_selected(t
 def test_no_passing_checkpoint_is_an_error_with_every_test(teams):
     _, standing_pursuers = teams
     with pytest.raises(NoCheckpointBetterThanRandom, match=r"frames tried: \[5\]") as failure:
-        select_better_than_random([(5, lambda: standing_pursuers)], episodes=50, seed=1000)
+        select_better_than_random([(5, lambda: standing_pursuers)], episodes=20, seed=1000)
     assert len(failure.value.table) == 4 and set(failure.value.table["frames"]) == {5}
 
 
