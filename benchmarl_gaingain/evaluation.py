@@ -32,7 +32,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from benchmarl_gaingain.policy_io import LoadedPolicy, UniformRandomActions
+from benchmarl_gaingain.policy_io import LoadedPolicy, RESTARTABLE_PLAYERS
 from benchmarl_gaingain.stats import cumulative_catches, paired_test, PairedTestResult, ROLES
 from benchmarl_gaingain.tasks.perimeter_defence import roles_of, TASK_NAME as PERIMETER_TASK
 
@@ -170,8 +170,8 @@ def rollout(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> Tensor
         )
     policy = TensorDictSequential(*(by_group[group].policy for group in groups))
     for module in policy.modules():
-        if isinstance(module, UniformRandomActions):
-            module.restart()  # the same random actions in every game with this seed
+        if isinstance(module, RESTARTABLE_PLAYERS):
+            module.restart()  # the same random draws in every game with this seed
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         played = env.rollout(max_steps=task.max_steps(env), policy=policy, break_when_any_done=False)
     env.close()

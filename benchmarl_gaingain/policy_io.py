@@ -7,9 +7,10 @@ with a tiny collection budget (nothing is trained) and returns the group's polic
 evaluation uses BenchMARL's own action heads (tanh-normal, deterministic tanh, ...).
 BenchMARL checkpoints load through the same function.
 
-Two reference players stand in for a trained policy in the same games: ``untrained_like``
-(the architecture with fresh weights) and ``random_like`` (uniformly random actions within
-the group's bounds, whatever the architecture).
+Three reference players stand in for a trained policy in the same games: ``untrained_like``
+(the architecture with fresh weights), ``random_like`` (uniformly random actions within the
+group's bounds, whatever the architecture) and ``sampled_like`` (the trained policy itself with
+its actions sampled from its distribution, as in training, instead of deterministic).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from benchmarl.models import model_config_registry
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
 from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.distributions import TanhNormal
 
 from benchmarl_gaingain.models.attention_gain import AttentionGain
@@ -274,4 +276,49 @@ def random_like(trained: LoadedPolicy, seed: int) -> LoadedPolicy:
         frames=0,
         policy=UniformRandomActions(trained.group, action_spec, seed),
         source=Path(f"random:{trained.source}"),
+    )
+
+
+class SampledActions(TensorDictModuleBase):
+    """A stochastic group policy whose actions are sampled (``ExplorationType.RANDOM``) even in a
+    deterministic rollout: the policy as it played in training.
+
+    Each call samples under a seed drawn from a generator of its own (torch's global stream is
+    forked, not reseeded), so one seed replays the same samples for the same inputs;
+    ``restart`` rewinds it, as for ``UniformRandomActions``.
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, seed: int):
+        super().__init__()
+        self.policy = policy
+        self.in_keys = list(policy.in_keys)
+        self.out_keys = list(policy.out_keys)
+        self.seed = seed
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def restart(self) -> None:
+        self.generator.manual_seed(self.seed)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        step_seed = int(torch.randint(2**62, (), generator=self.generator))
+        with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.RANDOM):
+            torch.manual_seed(step_seed)
+            return self.policy(tensordict)
+
+
+# Reference players that replay their draws from their seed at every game (evaluation.rollout restarts them).
+RESTARTABLE_PLAYERS = (UniformRandomActions, SampledActions)
+
+
+def sampled_like(trained: LoadedPolicy, seed: int) -> LoadedPolicy:
+    """``trained`` with its actions sampled as in training (``SampledActions``, model name
+    "sampled <architecture>"): MAPPO-like policies draw from their action distribution, MADDPG's
+    deterministic actors add their exploration noise at the level training reached. The baseline
+    that tells whether the deterministic action the paired tests play is as good as the policy
+    that was trained."""
+    return replace(
+        trained,
+        model_name=f"sampled {trained.model_name}",
+        policy=SampledActions(trained.policy, seed),
+        source=Path(f"sampled:{trained.source}"),
     )

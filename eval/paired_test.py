@@ -25,7 +25,10 @@ reference player in its role (challenged), the other roles played by the trained
 the same architecture, and write trained_vs_untrained.csv (the architecture with fresh weights;
 an untrained attention_gain with zero_init_gains stands still) and trained_vs_random.csv
 (actions uniformly random within the group's bounds, seeded from --seed) next to
-paired_tests.csv, with the same columns, each with a heatmap (trained_vs_<baseline>.png). With
+paired_tests.csv, with the same columns, each with a heatmap (trained_vs_<baseline>.png).
+--against-sampled plays the deterministic action (what every test here plays) against the same
+policy sampling its actions from its distribution, as in training (trained_vs_sampled.csv): a
+policy whose exploration scale grew large can be much worse deterministic than sampled. With
 --reference-opponents all, each trained policy meets its reference player facing every
 architecture's trained opponents and random ones, one row per opponent: teams trained together
 can be fitted to each other, so a policy that loses to random actions against its own opponent
@@ -50,7 +53,7 @@ import pandas as pd  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from benchmarl_gaingain.evaluation import compare_role, game_of, game_roles  # noqa: E402
-from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, untrained_like  # noqa: E402
+from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, sampled_like, untrained_like  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
@@ -65,6 +68,7 @@ SIMPLE_TAG_RESULTS = Path("results/simple_tag")  # + the folder's name (results/
 BASELINES: Dict[str, Tuple[Callable[[LoadedPolicy, int], LoadedPolicy], Callable[[str], str]]] = {
     "untrained": (untrained_like, lambda architecture: f"untrained {architecture}"),
     "random": (random_like, lambda architecture: "random"),
+    "sampled": (sampled_like, lambda architecture: f"sampled {architecture}"),
 }
 # Opponents of the reference tests: each architecture's own trained teams, or every architecture's and random ones.
 REFERENCE_OPPONENTS = ("own", "all")
@@ -267,6 +271,10 @@ def main() -> None:
     )
     parser.add_argument(
         "--against-random", action="store_true", help="also test each trained policy against uniformly random actions"
+    )
+    parser.add_argument(
+        "--against-sampled", action="store_true",
+        help="also test each trained policy's deterministic actions against its own sampled ones (MAPPO-like policies)",
     )
     parser.add_argument(
         "--reference-opponents", choices=REFERENCE_OPPONENTS, default="own",
