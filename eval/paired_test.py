@@ -235,15 +235,25 @@ def plot(table: pd.DataFrame, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def cell_labels(rates: pd.DataFrame, rejected: pd.DataFrame) -> Dict[Tuple[int, int], str]:
+    """"0.83*" per (row, column) of a win-rate pivot that has a test; opponents a policy did not
+    meet (with --reference-opponents own, every other architecture's) stay blank."""
+    return {
+        (row, column): f"{rates.iat[row, column]:.2f}{'*' if rejected.iat[row, column] == 1 else ''}"
+        for row in range(rates.shape[0])
+        for column in range(rates.shape[1])
+        if pd.notna(rates.iat[row, column])
+    }
+
+
 def plot_reference(table: pd.DataFrame, path: Path, title: str) -> None:
     """Win rate of each trained policy (row) over its reference player, per fixed opponent (column)."""
     rates = table.pivot_table(index=["role", "candidate"], columns="opponent", values="win_rate", sort=False)
     rejected = table.pivot_table(index=["role", "candidate"], columns="opponent", values="rejected", sort=False)
     fig, ax = plt.subplots(figsize=(1.3 * rates.shape[1] + 3.5, 0.5 * rates.shape[0] + 1.8))
     image = ax.imshow(rates.to_numpy(dtype=float), cmap="RdBu", vmin=0, vmax=1, aspect="auto")
-    for (row, column), rate in pd.DataFrame(rates.to_numpy()).stack().items():
-        star = "*" if rejected.iloc[row, column] else ""
-        ax.text(column, row, f"{rate:.2f}{star}", ha="center", va="center", fontsize=9)
+    for (row, column), label in cell_labels(rates, rejected).items():
+        ax.text(column, row, label, ha="center", va="center", fontsize=9)
     ax.set_xticks(range(rates.shape[1]), [f"opp.\n{LABELS.get(c, c)}" for c in rates.columns], fontsize=8)
     ax.set_yticks(range(rates.shape[0]), [f"{LABELS.get(c, c)} {role}" for role, c in rates.index], fontsize=8)
     fig.colorbar(image, ax=ax, label="win rate of the trained policy; * p < 0.05")

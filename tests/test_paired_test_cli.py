@@ -169,3 +169,15 @@ def test_perimeter_tables_go_next_to_the_experiment_results():
     paired_test = load_script()
     assert paired_test.default_out(Path("policies/perimeter/quick"), "gaingain/perimeter_defence") == Path("results/perimeter/quick")
     assert paired_test.default_out(Path("policies/mappo"), "gaingain/simple_tag_3v3") == Path("results/simple_tag/mappo")
+
+
+def test_heatmap_cells_of_opponents_a_policy_did_not_meet_stay_blank():
+    paired_test = load_script()
+    # --reference-opponents own: each policy meets its own architecture's opponent only
+    table = pd.DataFrame(
+        {"role": ["evader", "evader"], "candidate": ["mlp", "radius_gnn"], "opponent": ["mlp", "radius_gnn"],
+         "win_rate": [0.654, 0.07], "rejected": [True, False]}
+    )
+    rates = table.pivot_table(index=["role", "candidate"], columns="opponent", values="win_rate", sort=False)
+    rejected = table.pivot_table(index=["role", "candidate"], columns="opponent", values="rejected", sort=False)
+    assert paired_test.cell_labels(rates, rejected) == {(0, 0): "0.65*", (1, 1): "0.07"}
