@@ -17,9 +17,10 @@ Which checkpoint (``--select``):
   test episodes). Self-play does not improve monotonically: teams trained together fit each other,
   and a MAPPO policy can let its exploration scale grow until its deterministic action (the one the
   tests play) no longer says what the stochastic policy does. The checkpoints are tried from the
-  latest back; every one tried is a row group of ``selection.csv`` next to the exported files, and
-  ``selection.json`` gives the command, the seeds and the chosen frames. A run with no checkpoint
-  that passes is an error naming the run and its table.
+  latest back, among those the run kept (BenchMARL keeps the last 3 unless trained with
+  ``experiment.keep_checkpoints_num=null``); every one tried is a row group of ``selection.csv``
+  next to the exported files, and ``selection.json`` gives the command, the seeds and the chosen
+  frames. A run with no checkpoint that passes is an error naming the run and its table.
 """
 
 from __future__ import annotations
