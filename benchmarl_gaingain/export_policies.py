@@ -19,15 +19,15 @@ Which checkpoint (``--select``):
   tests play) no longer says what the stochastic policy does. The checkpoints are tried from the
   latest back, among those the run kept (BenchMARL keeps the last 3 unless trained with
   ``experiment.keep_checkpoints_num=null``); every one tried is a row group of ``selection.csv``
-  next to the exported files, and ``selection.json`` gives the command, the seeds and the chosen
-  frames. A run with no checkpoint that passes is an error naming the run and its table.
+  next to the exported files, and ``selection.json`` gives the run, the seeds and the chosen
+  frames. A run with no checkpoint that passes writes its ``selection.csv`` into its run folder;
+  once every run is tried, those runs are one error naming each and its table.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Callable, Dict, List, Sequence, Tuple
 
@@ -52,22 +52,21 @@ class NoCheckpointBetterThanRandom(ValueError):
         self.table = table
 
 
+def checkpoint_frames(checkpoint: Path) -> int:
+    return int(checkpoint.stem.removeprefix("checkpoint_"))
+
+
 def run_checkpoints(roots: List[Path]) -> Dict[Path, List[Path]]:
     """Every run folder below ``roots`` -> its checkpoints, oldest first."""
-    runs: Dict[Path, List[Tuple[int, Path]]] = {}
+    runs: Dict[Path, List[Path]] = {}
     for root in roots:
         if not root.exists():
             raise FileNotFoundError(f"run folder {root} does not exist")
         for checkpoint in root.rglob("checkpoints/checkpoint_*.pt"):
-            frames = int(checkpoint.stem.removeprefix("checkpoint_"))
-            runs.setdefault(checkpoint.parent.parent, []).append((frames, checkpoint))
+            runs.setdefault(checkpoint.parent.parent, []).append(checkpoint)
     if not runs:
         raise FileNotFoundError(f"no BenchMARL checkpoints (checkpoints/checkpoint_*.pt) under {roots}")
-    return {run: [checkpoint for _, checkpoint in sorted(found)] for run, found in sorted(runs.items())}
-
-
-def latest_checkpoints(roots: List[Path]) -> List[Path]:
-    return [checkpoints[-1] for checkpoints in run_checkpoints(roots).values()]
+    return {run: sorted(found, key=checkpoint_frames) for run, found in sorted(runs.items())}
 
 
 def against_random(teams: Teams, episodes: int, seed: int, alpha: float = 0.05) -> pd.DataFrame:
@@ -86,17 +85,18 @@ def against_random(teams: Teams, episodes: int, seed: int, alpha: float = 0.05) 
 def select_better_than_random(
     candidates: Sequence[Tuple[int, Callable[[], Teams]]], episodes: int, seed: int, alpha: float = 0.05
 ) -> Tuple[int, pd.DataFrame]:
-    """The latest of ``candidates`` ((frames, loader of its teams), oldest first) at which every
-    team beats random players (:func:`against_random`), and the table of every candidate tried,
-    latest first; :class:`NoCheckpointBetterThanRandom` when none passes."""
+    """The frames of the latest of ``candidates`` ((frames, loader of its teams), oldest first) at
+    which every team beats random players (:func:`against_random`), and the table of every
+    candidate tried, latest first; :class:`NoCheckpointBetterThanRandom` when none passes."""
     tables = []
-    for frames, load_teams in tqdm(list(reversed(candidates)), desc="checkpoints, latest first"):
+    latest_first = list(reversed(candidates))
+    for frames, load_teams in tqdm(latest_first, desc="checkpoints, latest first"):
         table = against_random(load_teams(), episodes, seed, alpha).assign(frames=frames)
         tables.append(table)
         if table["rejected"].all():
             return frames, pd.concat(tables, ignore_index=True)
     raise NoCheckpointBetterThanRandom(
-        f"no checkpoint has every team better than random (frames tried: {[frames for frames, _ in candidates]})",
+        f"no checkpoint has every team better than random (frames tried, latest first: {[f for f, _ in latest_first]})",
         pd.concat(tables, ignore_index=True),
     )
 
@@ -116,24 +116,26 @@ def export_runs(
     validation_episodes: int = 200,
     validation_seed: int = 1000,
     alpha: float = 0.05,
+    scratch: Path = SCRATCH,
 ) -> Dict[Path, Dict[str, Path]]:
+    """Exports the selected checkpoint of every run; with ``better-than-random``, every run is
+    tried before the runs with no passing checkpoint are one error (each with its selection.csv
+    in its run folder), so the others are exported."""
     if select not in SELECTIONS:
         raise ValueError(f"select must be one of {SELECTIONS}, got {select!r}")
-    written = {}
+    written, failures = {}, []
     for run, checkpoints in run_checkpoints(roots).items():
         table = None
         if select == "better-than-random":
-            candidates = [
-                (int(checkpoint.stem.removeprefix("checkpoint_")), lambda c=checkpoint: checkpoint_teams(c, SCRATCH))
-                for checkpoint in checkpoints
-            ]
+            by_frames = {checkpoint_frames(checkpoint): checkpoint for checkpoint in checkpoints}
+            candidates = [(frames, lambda c=c: checkpoint_teams(c, scratch / run.name)) for frames, c in by_frames.items()]
             try:
                 frames, table = select_better_than_random(candidates, validation_episodes, validation_seed, alpha)
             except NoCheckpointBetterThanRandom as error:
-                failed = run / "selection.csv"
-                error.table.to_csv(failed, index=False)
-                raise NoCheckpointBetterThanRandom(f"run {run}: {error}; every test is in {failed}", error.table) from None
-            checkpoint = next(c for c in checkpoints if c.stem == f"checkpoint_{frames}")
+                error.table.to_csv(run / "selection.csv", index=False)
+                failures.append((f"run {run}: {error}; every test is in {run / 'selection.csv'}", error.table.assign(run=str(run))))
+                continue
+            checkpoint = by_frames[frames]
         else:
             checkpoint = checkpoints[-1]
         experiment = reload_experiment_from_file(str(checkpoint))
@@ -145,10 +147,10 @@ def export_runs(
             (folder / "selection.json").write_text(
                 json.dumps(
                     {
-                        "command": " ".join(["python", "-m", "benchmarl_gaingain.export_policies", *sys.argv[1:]]),
                         "run": str(run),
+                        "select": select,
                         "selected_frames": experiment.total_frames,
-                        "checkpoints_frames": [int(c.stem.removeprefix("checkpoint_")) for c in checkpoints],
+                        "checkpoints_frames": [checkpoint_frames(c) for c in checkpoints],
                         "validation_episodes": validation_episodes,
                         "validation_seed": validation_seed,
                         "alpha": alpha,
@@ -158,6 +160,9 @@ def export_runs(
                 )
             )
         print(f"{checkpoint} ({experiment.total_frames} frames) -> {folder}")
+    if failures:
+        messages, tables = zip(*failures)
+        raise NoCheckpointBetterThanRandom("\n".join(messages), pd.concat(tables, ignore_index=True))
     return written
 
 
@@ -166,11 +171,15 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path, help="hydra run or multirun folders")
     parser.add_argument("--out", type=Path, default=Path("policies"))
     parser.add_argument("--select", choices=SELECTIONS, default="latest", help="which checkpoint of each run")
-    parser.add_argument("--validation-episodes", type=int, default=200)
-    parser.add_argument("--validation-seed", type=int, default=1000)
-    parser.add_argument("--alpha", type=float, default=0.05)
+    validation = {"validation_episodes": 200, "validation_seed": 1000, "alpha": 0.05}  # of better-than-random
+    parser.add_argument("--validation-episodes", type=int, help=f"default {validation['validation_episodes']}")
+    parser.add_argument("--validation-seed", type=int, help=f"default {validation['validation_seed']}")
+    parser.add_argument("--alpha", type=float, help=f"default {validation['alpha']}")
     args = parser.parse_args()
-    export_runs(args.runs, args.out, args.select, args.validation_episodes, args.validation_seed, args.alpha)
+    given = {name: getattr(args, name) for name in validation if getattr(args, name) is not None}
+    if given and args.select != "better-than-random":
+        parser.error(f"{sorted(given)} only apply to --select better-than-random (got --select {args.select})")
+    export_runs(args.runs, args.out, args.select, **{**validation, **given})
 
 
 if __name__ == "__main__":

@@ -302,7 +302,7 @@ class SampledActions(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         step_seed = int(torch.randint(2**62, (), generator=self.generator))
         with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.RANDOM):
-            torch.manual_seed(step_seed)
+            torch.default_generator.manual_seed(step_seed)  # the CPU stream only: fork_rng restores it
             return self.policy(tensordict)
 
 

@@ -284,7 +284,8 @@ def main() -> None:
     )
     parser.add_argument(
         "--against-sampled", action="store_true",
-        help="also test each trained policy's deterministic actions against its own sampled ones (MAPPO-like policies)",
+        help="also test each trained policy's deterministic actions against its own actions sampled as in "
+        "training (MAPPO: from its distribution; MADDPG: with its exploration noise)",
     )
     parser.add_argument(
         "--reference-opponents", choices=REFERENCE_OPPONENTS, default="own",

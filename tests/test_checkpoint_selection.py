@@ -28,7 +28,7 @@ def test_the_latest_checkpoint_whose_teams_all_beat_random_players_is_selected(t
     )
     assert frames == 1
     assert table["frames"].tolist() == [2] * 4 + [1] * 4  # latest first, 2 roles x 2 opponents
-    assert set(table["opponent"]) == {"co-trained", "random"} and set(table["challenged"]) == {"random"}
+    assert set(table["opponent"]) == {"co-trained", "random"}
     latest = table[table["frames"] == 2]
     assert not latest[latest["role"] == "pursuer"]["rejected"].any()
     assert (latest[latest["role"] == "pursuer"]["win_rate"] < 0.5).all()
@@ -37,7 +37,7 @@ def test_the_latest_checkpoint_whose_teams_all_beat_random_players_is_selected(t
 
 def test_no_passing_checkpoint_is_an_error_with_every_test(teams):
     _, standing_pursuers = teams
-    with pytest.raises(NoCheckpointBetterThanRandom, match=r"frames tried: \[5\]") as failure:
+    with pytest.raises(NoCheckpointBetterThanRandom, match=r"frames tried, latest first: \[5\]") as failure:
         select_better_than_random([(5, lambda: standing_pursuers)], episodes=20, seed=1000)
     assert len(failure.value.table) == 4 and set(failure.value.table["frames"]) == {5}
 

@@ -51,8 +51,10 @@ def test_the_mappo_gnn_evaders_lose_deterministic_what_they_win_sampled(gnn):
     deterministic = play_role(gnn["evader"], pursuers, "evader", episodes=50, seed=0).float().mean()
     sampled = play_role(sampled_like(gnn["evader"], seed=1), pursuers, "evader", episodes=50, seed=0).float().mean()
     assert deterministic > 3 * sampled
-    same = compare_role(sampled_like(gnn["evader"], 1), sampled_like(gnn["evader"], 1), pursuers, "evader", episodes=16)
-    assert same.result.ties == 16  # one seed, the same samples for both sides of a comparison
+    # one player on both sides: every episode ties only if each game restarts its samples
+    player = sampled_like(gnn["evader"], 1)
+    same = compare_role(player, player, pursuers, "evader", episodes=16)
+    assert same.result.ties == 16
 
 
 def test_a_maddpg_actor_samples_with_its_exploration_noise(tmp_path):
