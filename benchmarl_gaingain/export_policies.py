@@ -36,11 +36,13 @@ from benchmarl.hydra_config import reload_experiment_from_file
 from tqdm import tqdm
 
 from benchmarl_gaingain.evaluation import compare_role, game_roles
-from benchmarl_gaingain.policy_io import LoadedPolicy, export_group_policies, load_group_policy, model_name, random_like
+from benchmarl_gaingain.policy_io import LoadedPolicy, export_group_policies, load_group_policy, model_name, random_like, random_teams
 from benchmarl_gaingain.versions import package_versions
 
 SELECTIONS = ("latest", "better-than-random")
 SCRATCH = Path("/tmp/benchmarl_gaingain_selection")
+# better-than-random's validation games and test level, by export_runs' argument names
+VALIDATION = {"validation_episodes": 200, "validation_seed": 1000, "alpha": 0.05}
 Teams = Dict[str, LoadedPolicy]  # role -> the policy playing it
 
 
@@ -75,7 +77,7 @@ def against_random(teams: Teams, episodes: int, seed: int, alpha: float = 0.05) 
     rows = []
     for role, trained in teams.items():
         others = [team for other, team in teams.items() if other != role]
-        facing = {"co-trained": others, "random": [random_like(team, seed + 2 + index) for index, team in enumerate(others)]}
+        facing = {"co-trained": others, "random": random_teams(others, seed + 2)}
         for label, opponents in facing.items():
             comparison = compare_role(trained, random_like(trained, seed + 1), opponents, role, episodes, seed, alpha)
             rows.append({**comparison.to_row(), "opponent": label})
@@ -113,9 +115,9 @@ def export_runs(
     roots: List[Path],
     out: Path,
     select: str = "latest",
-    validation_episodes: int = 200,
-    validation_seed: int = 1000,
-    alpha: float = 0.05,
+    validation_episodes: int = VALIDATION["validation_episodes"],
+    validation_seed: int = VALIDATION["validation_seed"],
+    alpha: float = VALIDATION["alpha"],
     scratch: Path = SCRATCH,
 ) -> Dict[Path, Dict[str, Path]]:
     """Exports the selected checkpoint of every run; with ``better-than-random``, every run is
@@ -171,15 +173,14 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path, help="hydra run or multirun folders")
     parser.add_argument("--out", type=Path, default=Path("policies"))
     parser.add_argument("--select", choices=SELECTIONS, default="latest", help="which checkpoint of each run")
-    validation = {"validation_episodes": 200, "validation_seed": 1000, "alpha": 0.05}  # of better-than-random
-    parser.add_argument("--validation-episodes", type=int, help=f"default {validation['validation_episodes']}")
-    parser.add_argument("--validation-seed", type=int, help=f"default {validation['validation_seed']}")
-    parser.add_argument("--alpha", type=float, help=f"default {validation['alpha']}")
+    parser.add_argument("--validation-episodes", type=int, help=f"default {VALIDATION['validation_episodes']}")
+    parser.add_argument("--validation-seed", type=int, help=f"default {VALIDATION['validation_seed']}")
+    parser.add_argument("--alpha", type=float, help=f"default {VALIDATION['alpha']}")
     args = parser.parse_args()
-    given = {name: getattr(args, name) for name in validation if getattr(args, name) is not None}
+    given = {name: getattr(args, name) for name in VALIDATION if getattr(args, name) is not None}
     if given and args.select != "better-than-random":
         parser.error(f"{sorted(given)} only apply to --select better-than-random (got --select {args.select})")
-    export_runs(args.runs, args.out, args.select, **{**validation, **given})
+    export_runs(args.runs, args.out, args.select, **given)
 
 
 if __name__ == "__main__":

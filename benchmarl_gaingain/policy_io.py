@@ -279,6 +279,11 @@ def random_like(trained: LoadedPolicy, seed: int) -> LoadedPolicy:
     )
 
 
+def random_teams(teams: list, seed: int) -> list:
+    """A random player for each of ``teams``, seeded seed, seed + 1, ... in order."""
+    return [random_like(team, seed + index) for index, team in enumerate(teams)]
+
+
 class SampledActions(TensorDictModuleBase):
     """A stochastic group policy whose actions are sampled (``ExplorationType.RANDOM``) even in a
     deterministic rollout: the policy as it played in training.

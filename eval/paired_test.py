@@ -53,7 +53,7 @@ import pandas as pd  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from benchmarl_gaingain.evaluation import compare_role, game_of, game_roles  # noqa: E402
-from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, sampled_like, untrained_like  # noqa: E402
+from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, random_teams, sampled_like, untrained_like  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
@@ -165,7 +165,7 @@ def reference_opponents(policies: dict, architecture: str, role: str, which: str
     if which == "own":
         return [fixed_teams(policies, architecture, role)]
     trained = [fixed_teams(policies, other, role) for other in (CANDIDATE, *CHALLENGED)]
-    return [*trained, [random_like(team, seed + index) for index, team in enumerate(trained[0])]]
+    return [*trained, random_teams(trained[0], seed)]
 
 
 def run_against_baseline(
