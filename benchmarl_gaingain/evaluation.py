@@ -223,6 +223,13 @@ def opponent_name(others: Sequence[LoadedPolicy]) -> str:
     return "+".join(f"{other.group}:{other.model_name}" for other in others)
 
 
+# Seed offsets of the reference tests ("is training better than ..."), apart from the episodes'
+# seed so that a random reference player never replays a random opponent's actions: the
+# reference player plays from seed + 1, random opponents from seed + 2, + 3, ...
+REFERENCE_PLAYER_SEED_OFFSET = 1
+RANDOM_OPPONENTS_SEED_OFFSET = 2
+
+
 def compare_role(
     candidate: LoadedPolicy,
     challenged: LoadedPolicy,
@@ -248,6 +255,21 @@ def compare_role(
         challenged_mean=theirs.float().mean().item(),
         metric=game.metric_name,
     )
+
+
+def compare_to_reference(
+    trained: LoadedPolicy,
+    reference: Callable[[LoadedPolicy, int], LoadedPolicy],
+    others: Sequence[LoadedPolicy],
+    role: str,
+    episodes: int = 500,
+    seed: int = 0,
+    alpha: float = 0.05,
+) -> PairedComparison:
+    """``trained`` against the reference player built from it, ``reference(trained, seed +
+    REFERENCE_PLAYER_SEED_OFFSET)`` (random actions, untrained weights, ...), in ``role``."""
+    challenged = reference(trained, seed + REFERENCE_PLAYER_SEED_OFFSET)
+    return compare_role(trained, challenged, others, role, episodes, seed, alpha)
 
 
 def compare(

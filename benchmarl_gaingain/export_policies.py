@@ -35,7 +35,7 @@ import pandas as pd
 from benchmarl.hydra_config import reload_experiment_from_file
 from tqdm import tqdm
 
-from benchmarl_gaingain.evaluation import compare_role, game_roles
+from benchmarl_gaingain.evaluation import compare_to_reference, game_roles, RANDOM_OPPONENTS_SEED_OFFSET
 from benchmarl_gaingain.policy_io import LoadedPolicy, export_group_policies, load_group_policy, model_name, random_like, random_teams
 from benchmarl_gaingain.versions import package_versions
 
@@ -72,14 +72,14 @@ def run_checkpoints(roots: List[Path]) -> Dict[Path, List[Path]]:
 
 
 def against_random(teams: Teams, episodes: int, seed: int, alpha: float = 0.05) -> pd.DataFrame:
-    """Each team against a random player in its role (seeded seed + 1), facing the other teams as
-    given ("co-trained") and as random players (seeded seed + 2 + index, "random"), one row each."""
+    """Each team against a random player in its role (:func:`compare_to_reference`), facing the
+    other teams as given ("co-trained") and as random players ("random"), one row each."""
     rows = []
     for role, trained in teams.items():
         others = [team for other, team in teams.items() if other != role]
-        facing = {"co-trained": others, "random": random_teams(others, seed + 2)}
+        facing = {"co-trained": others, "random": random_teams(others, seed + RANDOM_OPPONENTS_SEED_OFFSET)}
         for label, opponents in facing.items():
-            comparison = compare_role(trained, random_like(trained, seed + 1), opponents, role, episodes, seed, alpha)
+            comparison = compare_to_reference(trained, random_like, opponents, role, episodes, seed, alpha)
             rows.append({**comparison.to_row(), "opponent": label})
     return pd.DataFrame(rows)
 

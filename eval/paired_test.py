@@ -52,7 +52,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from benchmarl_gaingain.evaluation import compare_role, game_of, game_roles  # noqa: E402
+from benchmarl_gaingain.evaluation import compare_role, compare_to_reference, game_of, game_roles, RANDOM_OPPONENTS_SEED_OFFSET  # noqa: E402
 from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, random_teams, sampled_like, untrained_like  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
@@ -177,19 +177,19 @@ def run_against_baseline(
     policies: Optional[dict] = None,
     opponents: str = "own",
 ) -> pd.DataFrame:
-    """Each trained policy against the ``baseline`` player (:data:`BASELINES`, built with seed
-    + 1) in its role, facing the :func:`reference_opponents` (random ones seeded with seed + 2);
-    writes trained_vs_<baseline>.csv."""
+    """Each trained policy against the ``baseline`` player (:data:`BASELINES`) in its role
+    (:func:`compare_to_reference`), facing the :func:`reference_opponents`; writes
+    trained_vs_<baseline>.csv."""
     build, label = BASELINES[baseline]
     policies = policies or load_folder(folder)
     plan = [
         (architecture, role, trained, teams)
         for (architecture, role), trained in sorted(policies.items())
-        for teams in reference_opponents(policies, architecture, role, opponents, seed + 2)
+        for teams in reference_opponents(policies, architecture, role, opponents, seed + RANDOM_OPPONENTS_SEED_OFFSET)
     ]
     rows = []
     for architecture, role, trained, teams in tqdm(plan, desc=f"trained vs {baseline} {folder}"):
-        comparison = compare_role(trained, build(trained, seed + 1), teams, role, episodes, seed)
+        comparison = compare_to_reference(trained, build, teams, role, episodes, seed)
         rows.append({**comparison.to_row(), "challenged": label(architecture), "trained_frames": trained.frames})
     table = pd.DataFrame(rows)
     out.mkdir(parents=True, exist_ok=True)
