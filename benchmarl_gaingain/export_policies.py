@@ -19,8 +19,9 @@ Which checkpoint (``--select``):
   tests play) no longer says what the stochastic policy does. The checkpoints are tried from the
   latest back, among those the run kept (BenchMARL keeps the last 3 unless trained with
   ``experiment.keep_checkpoints_num=null``); every one tried is a row group of ``selection.csv``
-  next to the exported files, and ``selection.json`` gives the run, the seeds and the chosen
-  frames. A run with no checkpoint that passes writes its ``selection.csv`` into its run folder;
+  next to the exported files, plotted over frames in ``selection.png``, and ``selection.json``
+  gives the run, the seeds and the chosen frames. A run with no checkpoint that passes writes its
+  ``selection.csv`` and ``selection.png`` into its run folder;
   once every run is tried, those runs are one error naming each and its table.
 """
 
@@ -33,6 +34,7 @@ from typing import Callable, Dict, List, Sequence, Tuple
 
 import pandas as pd
 from benchmarl.hydra_config import reload_experiment_from_file
+from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from benchmarl_gaingain.evaluation import compare_to_reference, game_roles, RANDOM_OPPONENTS_SEED_OFFSET
@@ -103,6 +105,27 @@ def select_better_than_random(
     )
 
 
+def write_selection(table: pd.DataFrame, folder: Path) -> None:
+    """selection.csv, and selection.png: per team and opponent, the win rate against random players
+    over the checkpoints' frames (95% Wilson band; filled markers where H0 is rejected)."""
+    table.to_csv(folder / "selection.csv", index=False)
+    figure = Figure(figsize=(7, 4))
+    ax = figure.subplots()
+    for (role, opponent), tests in table.sort_values("frames").groupby(["role", "opponent"], sort=False):
+        line, = ax.plot(tests["frames"], tests["win_rate"], label=f"{role}s, facing {opponent} teams")
+        ax.fill_between(tests["frames"], tests["ci_low"], tests["ci_high"], color=line.get_color(), alpha=0.15)
+        rejected = tests[tests["rejected"]]
+        ax.scatter(rejected["frames"], rejected["win_rate"], color=line.get_color(), zorder=3)
+    ax.axhline(0.5, color="grey", linestyle="--", linewidth=1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("frames trained (checkpoint)")
+    ax.set_ylabel("win rate against random players")
+    ax.set_title("checkpoint selection (filled: better than random, one-sided p < alpha)", fontsize=9)
+    ax.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(folder / "selection.png", dpi=120)
+
+
 def checkpoint_teams(checkpoint: Path, scratch: Path) -> Teams:
     """Every team of a checkpoint by role, reloaded through exported policy files."""
     files = export_group_policies(reload_experiment_from_file(str(checkpoint)), scratch / checkpoint.stem)
@@ -134,7 +157,7 @@ def export_runs(
             try:
                 frames, table = select_better_than_random(candidates, validation_episodes, validation_seed, alpha)
             except NoCheckpointBetterThanRandom as error:
-                error.table.to_csv(run / "selection.csv", index=False)
+                write_selection(error.table, run)
                 failures.append((f"run {run}: {error}; every test is in {run / 'selection.csv'}", error.table.assign(run=str(run))))
                 continue
             checkpoint = by_frames[frames]
@@ -145,7 +168,7 @@ def export_runs(
         folder = out / algorithm / model_name(experiment.model_config)
         written[checkpoint] = export_group_policies(experiment, folder)
         if table is not None:
-            table.to_csv(folder / "selection.csv", index=False)
+            write_selection(table, folder)
             (folder / "selection.json").write_text(
                 json.dumps(
                     {

@@ -52,6 +52,7 @@ def test_export_with_selection_names_the_run_and_writes_its_table(tmp_path):
         export_runs([tmp_path / "runs"], tmp_path / "policies", select="better-than-random", validation_episodes=20)
     (table,) = (tmp_path / "runs").rglob("selection.csv")
     assert len(failure.value.table) == 4 and table.read_text().startswith("role,")
+    assert (table.parent / "selection.png").read_bytes().startswith(b"\x89PNG")
     assert not (tmp_path / "policies").exists()
     with pytest.raises(ValueError, match="select must be one of"):
         export_runs([tmp_path / "runs"], tmp_path / "policies", select="best")
