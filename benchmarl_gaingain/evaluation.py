@@ -258,13 +258,8 @@ def compare_role(
 
 
 def compare_to_reference(
-    trained: LoadedPolicy,
-    reference: Callable[[LoadedPolicy, int], LoadedPolicy],
-    others: Sequence[LoadedPolicy],
-    role: str,
-    episodes: int = 500,
-    seed: int = 0,
-    alpha: float = 0.05,
+    trained: LoadedPolicy, reference: Callable[[LoadedPolicy, int], LoadedPolicy], others: Sequence[LoadedPolicy],
+    role: str, episodes: int, seed: int, alpha: float = 0.05,
 ) -> PairedComparison:
     """``trained`` against the reference player built from it, ``reference(trained, seed +
     REFERENCE_PLAYER_SEED_OFFSET)`` (random actions, untrained weights, ...), in ``role``."""
