@@ -140,6 +140,15 @@ def _check_count(name, value):
     return int(value)
 
 
+def wilson_interval(successes: int, n: int, alpha: float = 0.05) -> Tuple[float, float]:
+    """The ``1 - alpha`` Wilson interval of ``successes / n`` (n > 0), within [0, 1] and
+    containing the estimate: statsmodels' closed form rounds, e.g. its upper bound for 23 of
+    23 is 0.9999999999999999, an interval that excludes its own point estimate."""
+    low, high = proportion_confint(successes, n, alpha=alpha, method="wilson")
+    estimate = successes / n
+    return min(max(float(low), 0.0), estimate), max(min(float(high), 1.0), estimate)
+
+
 def sign_test(wins, losses, alpha=0.05, ties=0):
     """One-sided exact sign test that the candidate wins more than it loses.
 
@@ -160,15 +169,15 @@ def sign_test(wins, losses, alpha=0.05, ties=0):
             wins, losses, ties, 0, math.nan, math.nan, math.nan, 1.0, False, alpha
         )
     p_value = float(binomtest(wins, n, 0.5, alternative="greater").pvalue)
-    ci_low, ci_high = proportion_confint(wins, n, alpha=alpha, method="wilson")
+    ci_low, ci_high = wilson_interval(wins, n, alpha=alpha)
     return PairedTestResult(
         wins=wins,
         losses=losses,
         ties=ties,
         n=n,
         win_rate=wins / n,
-        ci_low=float(ci_low),
-        ci_high=float(ci_high),
+        ci_low=ci_low,
+        ci_high=ci_high,
         p_value=p_value,
         rejected=bool(p_value <= alpha),
         alpha=alpha,

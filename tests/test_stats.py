@@ -262,3 +262,11 @@ def test_confidence_interval_is_students_t():
     half = 3.182446305284263 * np.std([1, 2, 3, 4], ddof=1) / 2  # t_{0.975, 3} x s / sqrt(4)
     assert (low, high) == pytest.approx((2.5 - half, 2.5 + half))
     assert confidence_interval(np.array([5.0, 5.0])) == (5.0, 5.0)
+
+
+@pytest.mark.parametrize("n", range(1, 501))
+def test_wilson_interval_contains_its_estimate_at_the_extremes(n):
+    for wins in (0, n):
+        result = sign_test(wins, n - wins)
+        assert 0.0 <= result.ci_low <= result.win_rate <= result.ci_high <= 1.0
+    assert sign_test(0, n).ci_low == 0.0 and sign_test(n, 0).ci_high == 1.0

@@ -22,7 +22,7 @@ from typing import Dict, Optional, Sequence, Tuple, Type
 
 import torch
 from benchmarl.models.common import Model, ModelConfig, parse_model_config
-from benchmarl.utils import _read_yaml_config
+from benchmarl.utils import _class_from_name, _read_yaml_config
 from tensordict import TensorDictBase
 from torch import nn, Tensor
 
@@ -147,6 +147,7 @@ class AttentionGain(Model):
         **kwargs,
     ):
         super().__init__(**kwargs)
+        self._token_layout = token_layout
         self.comm_radius = comm_radius
         self.input_names = [_input_name(k) for k in self.in_keys]
         self.layout = self._build_layout(token_layout, position_slice)
@@ -240,33 +241,50 @@ class AttentionGain(Model):
         return FlatLayout({n: s[0] for n, s in shapes.items()}, position_slice)
 
     def _group_sizes(self) -> Dict[str, int]:
+        if self.action_spec is None:
+            raise ValueError(
+                f"token_layout={self._token_layout!r} counts the agents of every group from the "
+                "action spec, but get_model was called with action_spec=None; pass BenchMARL's "
+                "action spec or use token_layout='flat'"
+            )
         return {group: self.action_spec[group].shape[0] for group in self.action_spec.keys()}
 
     def _infer_layout(self, shapes) -> str:
         """auto: structured for our scenarios' dict observations; an entity layout when the
         groups are those it reads (simple_tag's, our 3v3's, or teams named by perimeter-defence
-        roles) and the observation size fits it; flat otherwise, with a warning when the groups
-        matched an entity layout whose observation did not."""
+        roles); flat otherwise.
+
+        The choice rests on what every group's model sees alike (the groups' names and sizes in
+        the action spec), never on one group's observation size: a model sees only its own
+        group's observation, so a size that happens to fit (simple_push's adversary fits
+        simple_tag's layout, its agent does not) would give the teams of one task different
+        layouts. A group whose observation then does not fit the chosen layout is an error that
+        says which layout to name, not a silent per-group fallback."""
         if NEIGHBOUR_STATES in shapes:
             return "structured"
-        flat_observation = "observation" in shapes and len(shapes["observation"]) == 1
+        if self.action_spec is None or not self.input_has_agent_dim:
+            return "flat"
         for name, (layout_class, reads_groups) in ENTITY_LAYOUTS.items():
-            if self.input_has_agent_dim and flat_observation and reads_groups(self.action_spec.keys()):
+            if reads_groups(self.action_spec.keys()):
+                observation = shapes.get("observation")
                 try:
-                    layout_class(shapes["observation"][0], self.agent_group, self._group_sizes())
-                    return name
+                    if observation is None or len(observation) != 1:
+                        raise ValueError(f"it reads a flat 'observation' input; got inputs {shapes}")
+                    layout_class(observation[0], self.agent_group, self._group_sizes())
                 except ValueError as mismatch:
-                    _log.warning(
-                        "attention_gain token_layout=auto: the groups fit %r but the observation does not "
-                        "(%s); falling back to 'flat' (whole observations, teammates communicated); name "
-                        "token_layout to silence this", name, mismatch,
-                    )
+                    raise ValueError(
+                        f"attention_gain token_layout='auto' picked {name!r} from the groups "
+                        f"{sorted(self.action_spec.keys())}, but group {self.agent_group!r} does not "
+                        f"fit it: {mismatch}. Tasks that share these group names but not this "
+                        f"observation (e.g. vmas/simple_push) need token_layout='flat'"
+                    ) from None
+                return name
         return "flat"
 
     def _outputs_loc_and_scale(self) -> bool:
         """BenchMARL's stochastic continuous actors write loc and scale, concatenated, to
         (group, "logits"); a NormalParamExtractor splits them afterwards."""
-        if self.is_critic or _input_name(self.out_key) != "logits":
+        if self.is_critic or _input_name(self.out_key) != "logits" or self.action_spec is None:
             return False
         action = self.action_spec[self.agent_group, "action"]
         return action.domain == "continuous" and self.output_features == 2 * action.shape[-1]
@@ -388,13 +406,17 @@ class AttentionGainConfig(ModelConfig):
     zero_init_gains: bool = True
 
     def __post_init__(self):
-        cells = list(self.num_cells) if isinstance(self.num_cells, Sequence) else None
-        if not cells or any(not isinstance(c, int) or c <= 0 for c in cells):
+        """Checks every field's type and value, as hydra and Python users can set any of them;
+        errors name the field, the value and what was expected."""
+        cells = list(self.num_cells) if isinstance(self.num_cells, Sequence) and not isinstance(self.num_cells, str) else None
+        if not cells or any(not _is_int(c) or c <= 0 for c in cells):
             raise ValueError(
                 f"AttentionGainConfig.num_cells={self.num_cells!r}: expected a non-empty list of "
                 "positive ints, e.g. [64, 64]"
             )
-        if self.comm_radius is not None and not self.comm_radius >= 0:
+        for field in ACTIVATION_FIELDS:
+            _check_activation(field, getattr(self, field))
+        if self.comm_radius is not None and not (_is_real(self.comm_radius) and self.comm_radius >= 0):
             raise ValueError(
                 f"AttentionGainConfig.comm_radius={self.comm_radius!r}: expected a distance >= 0 "
                 "or None (every token a neighbour)"
@@ -404,11 +426,16 @@ class AttentionGainConfig(ModelConfig):
                 f"AttentionGainConfig.token_layout={self.token_layout!r}: expected one of {LAYOUTS}"
             )
         if self.position_slice is not None:
-            bounds = list(self.position_slice)
-            if len(bounds) != 2 or not 0 <= bounds[0] < bounds[1]:
+            bounds = list(self.position_slice) if isinstance(self.position_slice, Sequence) else []
+            if len(bounds) != 2 or not all(map(_is_int, bounds)) or not 0 <= bounds[0] < bounds[1]:
                 raise ValueError(
                     f"AttentionGainConfig.position_slice={self.position_slice!r}: expected "
-                    "[start, stop) with 0 <= start < stop"
+                    "[start, stop) ints with 0 <= start < stop"
+                )
+        for field in ("compile", "zero_init_gains"):
+            if not isinstance(getattr(self, field), bool):
+                raise ValueError(
+                    f"AttentionGainConfig.{field}={getattr(self, field)!r}: expected true or false"
                 )
 
     @staticmethod
@@ -418,4 +445,41 @@ class AttentionGainConfig(ModelConfig):
     @classmethod
     def get_from_yaml(cls, path: Optional[str] = None) -> "AttentionGainConfig":
         """Loads the config from ``path``, by default this package's attention_gain.yaml."""
-        return cls(**parse_model_config(_read_yaml_config(str(path or YAML_PATH))))
+        path = str(path or YAML_PATH)
+        config = _read_yaml_config(path)
+        for field in ACTIVATION_FIELDS:
+            try:
+                _class_from_name(config[field])
+            except (ImportError, AttributeError, ValueError, KeyError) as error:
+                raise ValueError(
+                    f"{path}: {field}={config.get(field)!r} does not name an importable class "
+                    f"(e.g. torch.nn.Tanh): {error}"
+                ) from None
+        return cls(**parse_model_config(config))
+
+
+ACTIVATION_FIELDS = ("beta_class", "chi_class", "psi_class")
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_activation(field: str, activation) -> None:
+    """An activation field holds a torch.nn.Module class that builds with no arguments."""
+    if not (isinstance(activation, type) and issubclass(activation, nn.Module)):
+        raise ValueError(
+            f"AttentionGainConfig.{field}={activation!r}: expected a torch.nn.Module class such "
+            "as torch.nn.Tanh (in yaml or on the command line, its dotted name)"
+        )
+    try:
+        activation()
+    except TypeError as error:
+        raise ValueError(
+            f"AttentionGainConfig.{field}={activation.__module__}.{activation.__name__} cannot be "
+            f"built without arguments, as an activation must: {error}"
+        ) from None
