@@ -317,14 +317,6 @@ def test_pursuit_evasion_hidden_agents_are_invisible(group):
     assert not torch.equal(act(model, revealed), before)
 
 
-def test_compiled_forward_matches_eager():
-    torch.manual_seed(9)
-    model = simple_tag_model(out="logits", comm_radius=0.8, compile=True)
-    for batch in [(5,), (2, 3)]:
-        obs = random_observation(model, batch=batch)
-        torch.testing.assert_close(act(model, obs), model.feedback({"observation": obs}), rtol=1e-5, atol=1e-5)
-
-
 def test_default_initial_gains_are_zero():
     model = simple_tag_model(out="logits", zero_init_gains=True)
     loc, scale = act(model, random_observation(model, batch=(4,))).chunk(2, dim=-1)

@@ -56,7 +56,9 @@ class GroupLinear(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:  # x: [*batch, n_agents, n_tokens, in]
         if self.weight.shape[0] == 1:
-            return x @ self.weight[0] + self.bias[0]
+            # one addmm: the bias rides in the matrix product instead of a pass of its own
+            # (the same numbers as x @ W + b)
+            return nn.functional.linear(x, self.weight[0].t(), self.bias[0])
         return torch.einsum("...ati,aio->...ato", x, self.weight) + self.bias.unsqueeze(-2)
 
 
@@ -73,11 +75,14 @@ class SelfAttentionLayer(nn.Module):
     def forward(self, x: Tensor, neighbours: Tensor) -> Tensor:
         # x: [*batch, n_agents, n_tokens, in]; neighbours: [*batch, n_agents, n_tokens] bool
         query, key, value = self.beta(self.query_key_value(x)).chunk(3, dim=-1)
-        # The 1/sqrt(d) logit scale keeps tanh-bounded logits from saturating the softmax;
-        # a non-neighbour key gets logit -inf, so weight exactly 0.
-        logits = (query @ key.transpose(-1, -2)) * query.shape[-1] ** -0.5
-        weights = logits.masked_fill(~neighbours.unsqueeze(-2), -math.inf).softmax(dim=-1)
-        attended = weights @ value
+        # softmax(Q K^T / sqrt(d)) V with the 1/sqrt(d) logit scale, which keeps tanh-bounded
+        # logits from saturating the softmax; a non-neighbour key is masked out (weight exactly
+        # 0). One fused kernel, forward and backward: faster on CPU than the product, mask,
+        # softmax and product it replaces (bench/profile_attention_gain.py). The agent's own
+        # token is always a neighbour, so no row is fully masked.
+        attended = nn.functional.scaled_dot_product_attention(
+            query, key, value, attn_mask=neighbours.unsqueeze(-2)
+        )
         return self.psi(self.output(self.chi(attended)))
 
 
@@ -129,7 +134,6 @@ class AttentionGain(Model):
         comm_radius: neighbours are tokens at distance <= comm_radius; None = every token.
         token_layout: one of ``tokens.LAYOUTS`` ("auto" picks one; see ``tokens.py``).
         position_slice: [start, stop) of the agent's position in its input (flat layout).
-        compile: run the forward pass through ``torch.compile``.
         zero_init_gains: initialise the last layer to zero, so that every gain starts at 0.
     """
 
@@ -142,7 +146,6 @@ class AttentionGain(Model):
         comm_radius: Optional[float],
         token_layout: str,
         position_slice: Optional[Sequence[int]],
-        compile: bool,
         zero_init_gains: bool,
         **kwargs,
     ):
@@ -184,10 +187,6 @@ class AttentionGain(Model):
             if self.stochastic
             else None
         )
-        # Fusing the many small per-token ops halves an isolated forward+backward on CPU (not
-        # a whole BenchMARL iteration, see bench/); dynamic shapes because collection and
-        # training call the model with different batch sizes.
-        self._feedback = torch.compile(self.feedback, dynamic=True) if compile else self.feedback
 
     # ------------------------------------------------------------------ construction checks
     def _perform_checks(self):
@@ -312,7 +311,7 @@ class AttentionGain(Model):
         return own_tokens(local)
 
     def _forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.out_key, self._feedback(self._read_inputs(tensordict)))
+        tensordict.set(self.out_key, self.feedback(self._read_inputs(tensordict)))
         return tensordict
 
     def feedback(self, inputs: Dict[str, Tensor]) -> Tensor:
@@ -402,7 +401,6 @@ class AttentionGainConfig(ModelConfig):
     comm_radius: Optional[float] = None
     token_layout: str = "auto"
     position_slice: Optional[Sequence[int]] = None
-    compile: bool = False
     zero_init_gains: bool = True
 
     def __post_init__(self):
@@ -432,11 +430,10 @@ class AttentionGainConfig(ModelConfig):
                     f"AttentionGainConfig.position_slice={self.position_slice!r}: expected "
                     "[start, stop) ints with 0 <= start < stop"
                 )
-        for field in ("compile", "zero_init_gains"):
-            if not isinstance(getattr(self, field), bool):
-                raise ValueError(
-                    f"AttentionGainConfig.{field}={getattr(self, field)!r}: expected true or false"
-                )
+        if not isinstance(self.zero_init_gains, bool):
+            raise ValueError(
+                f"AttentionGainConfig.zero_init_gains={self.zero_init_gains!r}: expected true or false"
+            )
 
     @staticmethod
     def associated_class():

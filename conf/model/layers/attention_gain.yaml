@@ -14,9 +14,6 @@ comm_radius: null
 token_layout: auto
 # flat layout only: [start, stop) of the agent's absolute position inside its observation.
 position_slice: null
-# torch.compile the forward pass (experimental): 2.2x faster forward+backward in isolation,
-# but not faster end to end in BenchMARL's MAPPO loop (see README, Benchmark).
-compile: false
 # Start every gain block at zero (u = 0) instead of a random gain: a stable closed loop at
 # iteration 0 whatever the dynamics.
 zero_init_gains: true
