@@ -103,13 +103,28 @@ class EntityLayout:
         self.flag_index = torch.tensor(flags)
         self.type_codes = torch.eye(len(self.TYPES))[list(types)]  # [n_tokens, n_types]
         self.is_self = torch.arange(self.n_tokens) == 0
+        self._indices_on = {}  # (device, dtype) -> the four tensors above there
+
+    def indices_on(self, device: torch.device, dtype: torch.dtype):
+        """The layout's index tensors on ``device``, copied there once (not at every forward
+        pass, which on a GPU would be a host-to-device copy per call)."""
+        key = (device, dtype)
+        if key not in self._indices_on:
+            self._indices_on[key] = (
+                self.gather_index.to(device),
+                self.flag_index.to(device),
+                self.type_codes.to(device, dtype),
+                self.is_self.to(device),
+            )
+        return self._indices_on[key]
 
     def local_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
         obs = inputs["observation"]  # [*batch, n_agents, obs_size]
+        gather, flags, type_codes, is_self = self.indices_on(obs.device, obs.dtype)
         padded = torch.nn.functional.pad(torch.nn.functional.pad(obs, (0, 1)), (0, 1), value=1.0)
-        state = padded[..., self.gather_index.to(obs.device)].unflatten(-1, (self.n_tokens, self.ENTITY_DIM))
-        visible = padded[..., self.flag_index.to(obs.device)] > 0.5
-        return entity_tokens(state, visible, self.type_codes.to(obs), self.is_self.to(obs.device))
+        state = padded[..., gather].unflatten(-1, (self.n_tokens, self.ENTITY_DIM))
+        visible = padded[..., flags] > 0.5
+        return entity_tokens(state, visible, type_codes, is_self)
 
 
 def entity_tokens(state: Tensor, visible: Tensor, type_codes: Tensor, is_self: Tensor) -> Tokens:
