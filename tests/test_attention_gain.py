@@ -9,6 +9,7 @@ from tensordict import TensorDict
 from torchrl.data import Composite, Unbounded
 
 from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.models.attention_gain import masked_neighbours
 from gain_specs import (
     action_spec,
     flat_model,
@@ -323,3 +324,25 @@ def test_default_initial_gains_are_zero():
     assert torch.equal(loc, torch.zeros_like(loc)) and (scale != 0).any()
     loc.sum().backward()
     assert model.gain_net.layers[-1].output.weight.grad.abs().sum() > 0  # and they can learn
+
+
+def test_neighbour_rows_compute_the_same_gains_and_gradients_as_every_token():
+    torch.manual_seed(10)
+    model = simple_tag_model(out="logits", comm_radius=0.8)
+    features, state, keep = masked_neighbours(
+        model._neighbour_tokens({"observation": random_observation(model, batch=(64,))}), model.comm_radius
+    )
+    neighbours = keep.squeeze(-1)
+    assert 0 < neighbours.float().mean() < 1  # some tokens are left out
+    results = []
+    for packed in (True, False):
+        model.zero_grad()
+        model.gain_net.shared = packed  # False: every token's row, layer by layer
+        gains = model.gain_net(features, neighbours)
+        gains = torch.where(keep, gains, 0.0)
+        gains.square().sum().backward()
+        results.append((gains, [p.grad.clone() for p in model.gain_net.parameters()]))
+    (packed_gains, packed_grads), (every_gains, every_grads) = results
+    assert torch.equal(packed_gains, every_gains)
+    for a, b in zip(packed_grads, every_grads):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)  # the weight gradients sum rows in another order

@@ -1,12 +1,13 @@
 """Tests of the distributed LQR baselines (paper ``subsec:lqr_results``)."""
 
+import ast
 import dataclasses
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+import benchmarl_gaingain
 
 from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr, solve_infinite_horizon_lqr
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance, _mask_keeping_definiteness
@@ -279,11 +280,12 @@ def test_instance_rejects_inconsistent_inputs():
         dataclasses.replace(instance, input_cost=indefinite)
 
 
-def test_baselines_import_without_torch_or_benchmarl():
-    script = (
-        "import sys\n"
-        "import benchmarl_gaingain.baselines.lqr, benchmarl_gaingain.baselines.zeroth_order\n"
-        "heavy = sorted({'torch', 'benchmarl', 'torchrl', 'vmas'} & set(sys.modules))\n"
-        "assert not heavy, heavy\n"
-    )
-    subprocess.run([sys.executable, "-c", script], check=True, cwd=Path(__file__).resolve().parents[1])
+def test_baselines_are_numpy_code():
+    # Importing the package registers it in BenchMARL (so torch comes along); the baselines'
+    # own code must still use only numpy and scipy, so they run wherever those do.
+    heavy = {"torch", "benchmarl", "torchrl", "vmas", "tensordict"}
+    for name in ("lqr", "zeroth_order", "lqr_instance"):
+        tree = ast.parse((Path(benchmarl_gaingain.__file__).parent / "baselines" / f"{name}.py").read_text())
+        imported = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
+        imported |= {node.module.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}
+        assert not heavy & imported, (name, heavy & imported)

@@ -74,16 +74,50 @@ class SelfAttentionLayer(nn.Module):
 
     def forward(self, x: Tensor, neighbours: Tensor) -> Tensor:
         # x: [*batch, n_agents, n_tokens, in]; neighbours: [*batch, n_agents, n_tokens] bool
-        query, key, value = self.beta(self.query_key_value(x)).chunk(3, dim=-1)
-        # softmax(Q K^T / sqrt(d)) V with the 1/sqrt(d) logit scale, which keeps tanh-bounded
-        # logits from saturating the softmax; a non-neighbour key is masked out (weight exactly
-        # 0). One fused kernel, forward and backward: faster on CPU than the product, mask,
-        # softmax and product it replaces (bench/profile_attention_gain.py). The agent's own
-        # token is always a neighbour, so no row is fully masked.
-        attended = nn.functional.scaled_dot_product_attention(
-            query, key, value, attn_mask=neighbours.unsqueeze(-2)
-        )
+        return self.transform(self.attend(self.project(x), neighbours))
+
+    def project(self, x: Tensor) -> Tensor:
+        """beta(Q), beta(K), beta(V) side by side, token by token: [..., 3 * out]."""
+        return self.beta(self.query_key_value(x))
+
+    def attend(self, projected: Tensor, neighbours: Tensor) -> Tensor:
+        """softmax(Q K^T / sqrt(d)) V per agent over its tokens [..., n_tokens, 3 * out], a
+        non-neighbour key masked out (weight exactly 0). The 1/sqrt(d) logit scale keeps
+        tanh-bounded logits from saturating the softmax. One fused kernel, forward and backward:
+        faster on CPU than the product, mask, softmax and product it replaces. The agent's own
+        token is always a neighbour, so no row is fully masked."""
+        n_tokens, width = projected.shape[-2], projected.shape[-1] // 3
+        # the kernel's canonical [batch, heads, tokens, width] (one head; ONNX export needs 4D)
+        query, key, value = projected.reshape(-1, 1, n_tokens, 3 * width).chunk(3, dim=-1)
+        mask = neighbours.reshape(-1, 1, 1, n_tokens)
+        attended = nn.functional.scaled_dot_product_attention(query, key, value, attn_mask=mask)
+        return attended.reshape(*projected.shape[:-1], width)
+
+    def transform(self, attended: Tensor) -> Tensor:
+        """psi(D chi(Y)), token by token."""
         return self.psi(self.output(self.chi(attended)))
+
+
+class NeighbourRows:
+    """The neighbour tokens of a batch as rows of one matrix, and back.
+
+    A non-neighbour token's key and value are masked out in every layer and its gain has no term
+    in eq:final_action, so its own row (its query and everything computed from it) can never
+    reach an action: the token-by-token maps of a layer need only the neighbours' rows (often a
+    half of the tokens). Attention needs each agent's tokens side by side, so the projected rows
+    are put back in place for it, with zeros where non-neighbours were: masked, they get
+    weight 0 exactly as before, and each row's numbers are those of the padded computation."""
+
+    def __init__(self, neighbours: Tensor):
+        self.shape = neighbours.shape  # [*batch, n_agents, n_tokens]
+        self.index = neighbours.reshape(-1).nonzero().squeeze(-1)
+
+    def pack(self, x: Tensor) -> Tensor:  # [*shape, F] -> [rows, F]
+        return x.reshape(-1, x.shape[-1]).index_select(0, self.index)
+
+    def unpack(self, rows: Tensor) -> Tensor:  # [rows, F] -> [*shape, F], zeros elsewhere
+        padded = rows.new_zeros(self.shape.numel(), rows.shape[-1]).index_copy(0, self.index, rows)
+        return padded.view(*self.shape, rows.shape[-1])
 
 
 class AttentionStack(nn.Module):
@@ -98,11 +132,23 @@ class AttentionStack(nn.Module):
             )
             for i in range(len(sizes) - 1)
         )
+        self.shared = n_param_sets == 1
 
     def forward(self, x: Tensor, neighbours: Tensor) -> Tensor:
+        """Gains [*batch, n_agents, n_tokens, out], zero at non-neighbours (rows that nothing
+        reads). With one parameter set, only the neighbours' rows are computed (NeighbourRows);
+        per-agent parameter sets, and graphs traced for export (whose shapes must not depend on
+        the data), compute every token."""
+        tracing = torch.jit.is_tracing() or torch.compiler.is_compiling()
+        if not self.shared or tracing:
+            for layer in self.layers:
+                x = layer(x, neighbours)
+            return x
+        rows = NeighbourRows(neighbours)
+        hidden = rows.pack(x)
         for layer in self.layers:
-            x = layer(x, neighbours)
-        return x
+            hidden = layer.transform(rows.pack(layer.attend(rows.unpack(layer.project(hidden)), neighbours)))
+        return rows.unpack(hidden)
 
 
 class ScaleHead(nn.Module):
