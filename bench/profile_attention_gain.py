@@ -11,7 +11,8 @@ own spec), a backward pass of a scalar loss of the actions, and an Adam step. Th
   contraction of eq:final_action, the scale head), backward and the optimizer, in ms per step;
 - the FLOPs of one step (torch.utils.flop_counter) and the GFLOP/s it achieves, against a
   1024 x 1024 matmul on the same thread: the floor a step of that many FLOPs could reach;
-- the same step for BenchMARL's MLP [256, 256, 256] actor.
+- the same step for BenchMARL's MLP [256, 256, 256] actor;
+- the fraction of tokens that are neighbours (only their rows are computed, NeighbourRows).
 
 It writes results/bench/profile_attention_gain.json and .csv (command, versions, numbers); an
 existing file is kept unless --overwrite.
@@ -28,6 +29,7 @@ from typing import Callable, Dict
 import pandas as pd
 import torch
 from benchmarl.models import MlpConfig
+from tensordict import TensorDict
 from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarl_gaingain.models import AttentionGainConfig
@@ -41,22 +43,23 @@ OUT = Path("results/bench")
 
 
 def group_specs():
-    """The pursuer group's observation, actor output (loc and scale) and the task's action spec."""
+    """The pursuer group's observation, actor output (loc and scale) and the task's action
+    spec, and the environment they come from."""
     from torchrl.data import Composite, Unbounded
 
     task = SimpleTag3v3Task.SIMPLE_TAG_3V3.get_from_yaml()
-    env = task.get_env_fun(num_envs=1, continuous_actions=True, seed=0, device="cpu")()
+    env = task.get_env_fun(num_envs=10, continuous_actions=True, seed=0, device="cpu")()
     observation = task.observation_spec(env)[GROUP]
     action_spec = task.action_spec(env)
     n_agents, n_actions = action_spec[GROUP, "action"].shape
     output = Composite(
         {GROUP: Composite({"logits": Unbounded(shape=(n_agents, 2 * n_actions))}, shape=(n_agents,))}
     )
-    return Composite({GROUP: observation}), output, action_spec, n_agents
+    return Composite({GROUP: observation}), output, action_spec, n_agents, env
 
 
 def build(config, specs):
-    input_spec, output_spec, action_spec, n_agents = specs
+    input_spec, output_spec, action_spec, n_agents, _ = specs
     return config.get_model(
         input_spec=input_spec, output_spec=output_spec, agent_group=GROUP, input_has_agent_dim=True,
         n_agents=n_agents, centralised=False, share_params=True, device="cpu", action_spec=action_spec,
@@ -64,8 +67,13 @@ def build(config, specs):
 
 
 def minibatch(specs, frames: int):
+    """``frames`` observations of the pursuers from games played with random actions (10
+    environments side by side), so that who sees whom within 1 m is as in play."""
+    env = specs[-1]
     torch.manual_seed(0)
-    return specs[0].rand((frames,))
+    played = env.rollout(-(-frames // env.batch_size.numel()))  # random actions
+    observation = played.get((GROUP, "observation")).flatten(0, 1)[:frames]
+    return TensorDict({GROUP: TensorDict({"observation": observation}, batch_size=observation.shape[:2])}, batch_size=[frames])
 
 
 def step_function(model, batch) -> Callable[[], None]:
@@ -159,6 +167,9 @@ def main() -> None:
         rows.append({"model": name, "stage": "achieved GFLOP/s", "ms": flops / step_ms / 1e6})
         rows.append({"model": name, "stage": "FLOP floor at the matmul rate (ms)", "ms": flops / floor / 1e6})
         rows.append({"model": name, "stage": "parameters", "ms": sum(p.numel() for p in model.parameters())})
+    inputs = ours._read_inputs(batch)
+    neighbours = masked_neighbours(ours._neighbour_tokens(inputs), ours.comm_radius)[2]
+    rows.append({"model": "attention_gain", "stage": "neighbour tokens (fraction)", "ms": neighbours.float().mean().item()})
     for stage, function in forward_stages(ours, batch).items():
         rows.append({"model": "attention_gain", "stage": f"forward: {stage}", "ms": ms_per_call(function, args.steps)})
     rows.append({"model": "matmul 1024", "stage": "achieved GFLOP/s", "ms": floor})

@@ -35,7 +35,7 @@ from benchmarl.models import MlpConfig
 
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
-from benchmarl_gaingain.output_files import claim_output_dir, write_json
+from benchmarl_gaingain.output_files import claim_output_dir, int_at_least, write_json
 from benchmarl_gaingain.versions import package_versions
 
 LAYERS = importlib.resources.files("benchmarl_gaingain.conf") / "model" / "layers"
@@ -47,13 +47,6 @@ MODELS = {
 }
 ALGORITHMS = {"mappo": MappoConfig, "maddpg": MaddpgConfig}
 OUT = Path("results/bench")
-
-
-def positive_int(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
 
 
 class StageTimer(Callback):
@@ -124,9 +117,9 @@ def main() -> None:
     parser.add_argument("--task", default="gaingain/simple_tag_3v3", help="a BenchMARL task name (vmas/simple_tag, gaingain/...)")
     parser.add_argument("--algorithm", default="mappo", choices=list(ALGORITHMS))
     parser.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
-    parser.add_argument("--iterations", type=positive_int, default=2, help="timed iterations per actor, after one warm-up")
-    parser.add_argument("--envs", type=positive_int, default=None, help="environments per worker (BenchMARL's default: 10), same frames per batch")
-    parser.add_argument("--threads", type=positive_int, default=1, help="torch threads")
+    parser.add_argument("--iterations", type=int_at_least(1), default=2, help="timed iterations per actor, after one warm-up")
+    parser.add_argument("--envs", type=int_at_least(1), default=None, help="environments per worker (BenchMARL's default: 10), same frames per batch")
+    parser.add_argument("--threads", type=int_at_least(1), default=1, help="torch threads")
     parser.add_argument("--device", default="cpu", help="sampling and training device, e.g. cuda")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--name", default=None, help="output file name under results/bench/ (default from the settings)")

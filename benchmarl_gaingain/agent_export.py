@@ -5,7 +5,9 @@
 
 writes ``exported/pursuer.pt`` (TorchScript, ``torch.jit.load``), ``exported/pursuer.onnx``
 (ONNX with a dynamic neighbour axis, for onnxruntime) and ``exported/pursuer.json`` (inputs,
-shapes, meaning, action bounds, source, command and package versions).
+shapes, meaning, action bounds, source, command and package versions). The three are written to
+temporaries and renamed together, so an interrupted export leaves none of them; existing ones
+are replaced only with ``--overwrite``.
 
 The module holds ONE agent's parameter set (``--agent`` picks it when the team was trained
 with ``share_params=False``) and reads only what that robot has:
@@ -71,6 +73,7 @@ from benchmarl_gaingain.models.tokens import (
     StructuredLayout,
     Tokens,
 )
+from benchmarl_gaingain.output_files import atomic_path, atomic_paths, claim_output_dir, int_at_least, write_json
 from benchmarl_gaingain.policy_io import attention_gain_actor, load_group_policy
 from benchmarl_gaingain.transfer.numpy_policy import TANH_LIMIT
 from benchmarl_gaingain.versions import package_versions
@@ -202,16 +205,20 @@ def one_parameter_set(gain_net: AttentionStack, agent: int) -> AttentionStack:
 
 
 # ---------------------------------------------------------------------------- the policy
+def check_agent_index(model: AttentionGain, agent: int) -> None:
+    if not 0 <= agent < model.n_agents:
+        raise ValueError(
+            f"agent={agent}: expected an agent index in [0, {model.n_agents}) of group {model.agent_group!r}"
+        )
+
+
 class AgentPolicy(nn.Module):
     """One agent's deterministic action from its own inputs, without input checks (the part
     that TorchScript traces and ONNX exports); ``CheckedAgentPolicy`` adds them."""
 
     def __init__(self, model: AttentionGain, agent: int, action_low: Tensor, action_high: Tensor):
         super().__init__()
-        if not 0 <= agent < model.n_agents:
-            raise ValueError(
-                f"agent={agent}: expected an agent index in [0, {model.n_agents}) of group {model.agent_group!r}"
-            )
+        check_agent_index(model, agent)
         supported = not model.centralised and not model.extra_names and model.stochastic
         if model.layout.name not in AGENT_TOKENS or not supported:
             raise ValueError(
@@ -268,6 +275,7 @@ def agent_policy(
     """The per-agent policy of agent ``agent`` of a BenchMARL actor (an attention_gain network
     and BenchMARL's TanhNormal head, as MAPPO builds it)."""
     model, head = attention_gain_actor(actor, name)
+    check_agent_index(model, agent)  # before it indexes the bounds
     low, high = (head.distribution_kwargs[k].expand(model.n_agents, -1) for k in ("low", "high"))
     policy = AgentPolicy(model, agent, low[agent], high[agent]).eval().requires_grad_(False)
     tokens = policy.tokens
@@ -318,7 +326,8 @@ def to_torchscript(policy: CheckedAgentPolicy, path: Path) -> torch.jit.ScriptMo
     scripted = torch.jit.script(
         CheckedAgentPolicy(traced, policy.own_width, policy.neighbour_width, policy.max_neighbours)
     )
-    torch.jit.save(scripted, str(path), _extra_files={METADATA_KEY: json.dumps(input_spec(policy))})
+    with atomic_path(path) as temporary:
+        torch.jit.save(scripted, str(temporary), _extra_files={METADATA_KEY: json.dumps(input_spec(policy))})
     return scripted
 
 
@@ -343,7 +352,8 @@ def to_onnx(policy: CheckedAgentPolicy, path: Path) -> None:
             verbose=False,
         )
     program.model.metadata_props[METADATA_KEY] = json.dumps(input_spec(policy))
-    program.save(str(path), external_data=False)
+    with atomic_path(path) as temporary:
+        program.save(str(temporary), external_data=False)
 
 
 class OnnxAgentPolicy:
@@ -371,16 +381,16 @@ def export_agent(
     agent: int = 0,
     max_neighbours: Optional[int] = None,
     command: Optional[str] = None,
+    overwrite: bool = False,
 ) -> Dict[str, Path]:
-    """Writes ``<out>.pt``, ``<out>.onnx`` and ``<out>.json`` for one agent of a policy file."""
+    """Writes ``<out>.pt``, ``<out>.onnx`` and ``<out>.json`` for one agent of a policy file, all
+    three or none; existing ones are an :class:`OutputExistsError` unless ``overwrite``."""
     loaded = load_group_policy(policy_file)
     if loaded.model_name != "attention_gain":
         raise ValueError(f"{policy_file} holds a {loaded.model_name!r} policy; expected 'attention_gain'")
     policy = agent_policy(loaded.policy, agent, max_neighbours, str(policy_file))
-    out.parent.mkdir(parents=True, exist_ok=True)
     paths = {kind: out.with_name(out.name + f".{kind}") for kind in ("pt", "onnx", "json")}
-    to_torchscript(policy, paths["pt"])
-    to_onnx(policy, paths["onnx"])
+    claim_output_dir(out.parent, overwrite, names=[path.name for path in paths.values()])
     summary = {
         **input_spec(policy),
         "source": str(policy_file),
@@ -392,7 +402,10 @@ def export_agent(
         "command": command,
         "versions": package_versions(),
     }
-    paths["json"].write_text(json.dumps(summary, indent=2) + "\n")
+    with atomic_paths(paths.values()) as (torchscript, onnx, json_file):
+        to_torchscript(policy, torchscript)
+        to_onnx(policy, onnx)
+        write_json(json_file, summary)
     return paths
 
 
@@ -400,12 +413,18 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("policy_file", type=Path, help="attention_gain policy file, policies/<algo>/<arch>/<group>.pt")
     parser.add_argument("--out", type=Path, required=True, help="output path without suffix, e.g. exported/pursuer")
-    parser.add_argument("--agent", type=int, default=0, help="whose parameters to export (share_params=False)")
-    parser.add_argument("--max-neighbours", type=int, default=None, help="largest M (default: the game's slots)")
+    parser.add_argument(
+        "--agent", type=int_at_least(0), default=0, help="whose parameters to export (share_params=False)"
+    )
+    parser.add_argument(
+        "--max-neighbours", type=int_at_least(1), default=None, help="largest M (default: the game's slots)"
+    )
+    parser.add_argument("--overwrite", action="store_true", help="replace existing <out>.pt/.onnx/.json")
     args = parser.parse_args(argv)
     arguments = argv if argv is not None else sys.argv[1:]
     command = " ".join(["python -m benchmarl_gaingain.agent_export", *arguments])
-    for kind, path in export_agent(args.policy_file, args.out, args.agent, args.max_neighbours, command).items():
+    exported = export_agent(args.policy_file, args.out, args.agent, args.max_neighbours, command, args.overwrite)
+    for kind, path in exported.items():
         print(f"{kind}: {path}")
 
 

@@ -19,20 +19,24 @@ Per game (:data:`GAMES`) a role maps to its group and has a per-episode metric w
 
 ``episode_metrics`` gives the perimeter game's per-episode breaches, interceptions, detections
 and team returns for evaluations that report them (``experiments/perimeter.py``).
+``load_policy_folder`` loads a folder of ``<architecture>/<group>.pt`` files, checking each
+file against its place.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Dict, Mapping, Sequence
+from pathlib import Path
+from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 import torch
+from benchmarl.algorithms import algorithm_config_registry
 from benchmarl.environments import task_config_registry
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from benchmarl_gaingain.policy_io import LoadedPolicy, RESTARTABLE_PLAYERS
+from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy, RESTARTABLE_PLAYERS
 from benchmarl_gaingain.stats import cumulative_catches, paired_test, PairedTestResult, ROLES
 from benchmarl_gaingain.tasks.perimeter_defence import roles_of, TASK_NAME as PERIMETER_TASK
 
@@ -290,3 +294,56 @@ def episode_metrics(after_step: TensorDictBase, task_config: Mapping) -> Dict[st
         # one team reward, shared by the members: the first member's
         metrics[f"return_{team}"] = after_step[team, "reward"][..., 0, 0].sum(-1)
     return metrics
+
+
+def load_policy_folder(
+    folder: Path, architectures: Optional[Sequence[str]] = None, **load_options
+) -> Dict[Tuple[str, str], LoadedPolicy]:
+    """Every ``folder/<architecture>/<group>.pt`` (``policies/<algorithm>/<architecture>/``),
+    keyed by (architecture, group): those of ``architectures``, each required, or of every
+    subfolder holding ``*.pt`` files. ``load_options`` go to ``load_group_policy``.
+
+    Each file is checked against its place, since a stray or mislabelled file would otherwise
+    play in another's name: its model must be its folder's architecture, one file per group and
+    architecture, one task and one algorithm in all, and that algorithm the folder's name when
+    the name is an algorithm's (policies/mappo; policies/perimeter names none). Errors name the
+    files."""
+    folder = Path(folder)
+    if architectures is None:
+        directories = sorted(d for d in folder.iterdir() if d.is_dir() and any(d.glob("*.pt"))) if folder.is_dir() else []
+        if not directories:
+            raise FileNotFoundError(f"{folder} holds no <architecture>/<group>.pt policy files")
+    else:
+        directories = [folder / architecture for architecture in architectures]
+    policies: Dict[Tuple[str, str], LoadedPolicy] = {}
+    for directory in directories:
+        files = sorted(directory.glob("*.pt")) if directory.is_dir() else []
+        if not files:
+            raise FileNotFoundError(f"no policy files for architecture {directory.name!r} in {directory}")
+        for path in files:
+            policy = load_group_policy(path, **load_options)
+            if policy.model_name != directory.name:
+                raise ValueError(
+                    f"{path} holds a {policy.model_name!r} policy, but its folder {directory} is the "
+                    f"{directory.name!r} architecture's: move the file to {folder / policy.model_name}"
+                )
+            key = directory.name, policy.group
+            if key in policies:
+                raise ValueError(
+                    f"{policies[key].source} and {path} both hold the {policy.group!r} policy of "
+                    f"{directory}: keep one (export_group_policies writes {policy.group}.pt)"
+                )
+            policies[key] = policy
+    for kind in ("task_name", "algorithm"):
+        found: Dict[str, list] = {}
+        for policy in policies.values():
+            found.setdefault(getattr(policy, kind), []).append(str(policy.source))
+        if len(found) > 1:
+            raise ValueError(f"the policies under {folder} differ in {kind}: {found}")
+    algorithm = next(iter(policies.values())).algorithm
+    if folder.name in algorithm_config_registry and folder.name != algorithm:
+        raise ValueError(
+            f"{folder} is named after the algorithm {folder.name!r}, but its policies were trained "
+            f"with {algorithm!r}: {sorted(str(policy.source) for policy in policies.values())}"
+        )
+    return policies

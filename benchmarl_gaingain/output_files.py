@@ -9,13 +9,14 @@ command leaves either the old file or the new one, never a truncated one.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Optional
+from typing import Any, Iterable, Iterator, List, Optional
 
 import numpy as np
 
@@ -87,3 +88,27 @@ def json_safe(value: Any) -> Any:
 def write_json(path: Path, content: Any) -> Path:
     """Strict JSON (non-finite numbers as null), indented, written atomically."""
     return write_text(path, json.dumps(json_safe(content), indent=2, allow_nan=False) + "\n")
+
+
+@contextlib.contextmanager
+def atomic_paths(paths: Iterable[Path]) -> Iterator[List[Path]]:
+    """:func:`atomic_path` for a set of files that belong together (a team's policies, an
+    agent's .pt/.onnx/.json): yields a temporary path beside each; they replace their targets
+    one right after the other once all are written, and on any error none does."""
+    with contextlib.ExitStack() as stack:
+        yield [stack.enter_context(atomic_path(path)) for path in paths]
+
+
+def int_at_least(minimum: int):
+    """An argparse type: an integer of at least ``minimum``, refused by name otherwise."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value}: expected an integer of at least {minimum}")
+        return value
+
+    return parse

@@ -7,6 +7,14 @@ with a tiny collection budget (nothing is trained) and returns the group's polic
 evaluation uses BenchMARL's own action heads (tanh-normal, deterministic tanh, ...).
 BenchMARL checkpoints load through the same function.
 
+Policy files are read with ``torch.load(weights_only=True)``: besides tensors and plain values,
+the unpickler may only construct the classes of :data:`POLICY_FILE_GLOBALS`, so a policy file
+from someone else cannot run code. A BenchMARL checkpoint is read the same way before BenchMARL
+reloads it (``benchmarl.hydra_config.reload_experiment_from_file``): BenchMARL's own read of it uses
+torch's default, ``weights_only=True`` since torch 2.6, but it also reads the run's configs beside
+the checkpoint, and for a run without hydra unpickles its ``config.pkl`` with ``pickle``: reload
+only checkpoints of runs you trust.
+
 Three reference players stand in for a trained policy in the same games: ``untrained_like``
 (the architecture with fresh weights), ``random_like`` (uniformly random actions within the
 group's bounds, whatever the architecture) and ``sampled_like`` (the trained policy itself with
@@ -16,14 +24,18 @@ its actions sampled from its distribution, as in training, instead of determinis
 from __future__ import annotations
 
 import copy
+import pickle
+import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import torch
+import torch_geometric
+from benchmarl.algorithms import algorithm_config_registry
 from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Experiment, ExperimentConfig
-from benchmarl.models import model_config_registry
+from benchmarl.models import model_config_registry, SequenceModelConfig
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
 from torchrl.data import Bounded
@@ -31,12 +43,39 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.distributions import TanhNormal
 
 from benchmarl_gaingain.models.attention_gain import AttentionGain
+from benchmarl_gaingain.output_files import atomic_paths
 from benchmarl_gaingain.plugin import register
 
 FORMAT = "benchmarl-gaingain/policy/1"
-
-# Policy files name our models and tasks by their registry names.
+EXPECTED = f"a benchmarl-gaingain policy file ({FORMAT}) or a BenchMARL checkpoint"
+# What load_group_policy reads of a policy file.
+POLICY_KEYS = (
+    "group",
+    "task_name",
+    "task_config",
+    "algorithm_config",
+    "model_config",
+    "critic_model_config",
+    "share_policy_params",
+    "frames",
+    "seed",
+    "state_dict",
+)
+# The classes a policy file pickles besides tensors and plain values: BenchMARL's algorithm and
+# model config dataclasses (ours included, registered above), and the layer, activation and
+# graph convolution classes that model configs name. Unpickling can only construct these, never
+# call a function that the file names.
 register()
+POLICY_FILE_GLOBALS = (
+    *algorithm_config_registry.values(),
+    *model_config_registry.values(),
+    SequenceModelConfig,
+    torch.nn.Linear,
+    *(getattr(torch.nn.modules.activation, name) for name in torch.nn.modules.activation.__all__),
+    *(getattr(torch_geometric.nn.conv, name) for name in torch_geometric.nn.conv.__all__
+      if isinstance(getattr(torch_geometric.nn.conv, name), type)),
+)
+
 
 
 def _one(modules, kind, policy_name: str):
@@ -72,6 +111,68 @@ def task_name(experiment: Experiment) -> str:
     return f"{type(experiment.task).env_name()}/{experiment.task.name.lower()}"
 
 
+def algorithm_name(algorithm_config) -> str:
+    """"mappo", "maddpg", ... of an algorithm config."""
+    return type(algorithm_config).__name__.removesuffix("Config").lower()
+
+
+def _global_name(allowed: type) -> str:
+    return f"{allowed.__module__}.{allowed.__qualname__}"
+
+
+def refused_globals(path: Path) -> List[str]:
+    """The functions and classes that the pickle of a ``torch.save`` file names and that
+    :func:`read_policy_or_checkpoint` would refuse (a static scan: nothing of the file runs)."""
+    allowed = {_global_name(allowed) for allowed in POLICY_FILE_GLOBALS}
+    return sorted(set(torch.serialization.get_unsafe_globals_in_checkpoint(path)) - allowed)
+
+
+def read_policy_or_checkpoint(path: Path) -> Any:
+    """What a policy file or BenchMARL checkpoint holds, read with ``weights_only=True``; a file
+    that pickles anything else, or cannot be read, is a ValueError naming it and what was expected.
+
+    Tensors are memory-mapped (``mmap``): telling a checkpoint by its keys reads little of it,
+    even one that holds an off-policy replay buffer."""
+    try:
+        with torch.serialization.safe_globals(list(POLICY_FILE_GLOBALS)):
+            return torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except pickle.UnpicklingError as error:
+        try:
+            refused = refused_globals(path)
+        except (ValueError, RuntimeError):  # not a zip file that torch.save wrote: nothing to scan
+            refused = []
+        if refused:
+            raise ValueError(
+                f"{path} is refused: it pickles {', '.join(refused)}, which {EXPECTED} never holds "
+                "(a file that names other functions or classes could run code when loaded)"
+            ) from error
+        raise ValueError(f"{path} is not {EXPECTED}: torch.load cannot read it with weights_only=True") from error
+    except Exception as error:  # a damaged file: RuntimeError (broken zip), EOFError (empty), KeyError, ...
+        raise ValueError(f"{path} is not {EXPECTED}: it cannot be read ({type(error).__name__}: {error})") from error
+
+
+def is_checkpoint(payload: Any) -> bool:
+    return isinstance(payload, dict) and "state" in payload and any(str(key).startswith("loss_") for key in payload)
+
+
+def read_checkpoint(path: Path) -> Dict[str, Any]:
+    """A BenchMARL checkpoint's contents (:func:`read_policy_or_checkpoint`); any other file is a
+    ValueError naming it."""
+    payload = read_policy_or_checkpoint(path)
+    if not is_checkpoint(payload):
+        raise ValueError(f"{path} is not a BenchMARL checkpoint (a dict with 'state' and 'loss_<group>' entries)")
+    return payload
+
+
+def reload_checkpoint(path: Path) -> Experiment:
+    """The experiment of a BenchMARL checkpoint, reloaded by BenchMARL once our own read
+    (:func:`read_checkpoint`) has found it a readable checkpoint."""
+    from benchmarl.hydra_config import reload_experiment_from_file
+
+    read_checkpoint(path)
+    return reload_experiment_from_file(str(path))
+
+
 @dataclass
 class LoadedPolicy:
     group: str
@@ -86,33 +187,44 @@ class LoadedPolicy:
 
 
 def export_group_policies(experiment: Experiment, out_dir: Path) -> Dict[str, Path]:
-    """Writes ``<out_dir>/<group>.pt`` for every group of ``experiment``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = {}
-    for group, policy in experiment.group_policies.items():
-        path = out_dir / f"{group}.pt"
-        torch.save(
-            {
-                "format": FORMAT,
-                "group": group,
-                "task_name": task_name(experiment),
-                "task_config": copy.deepcopy(experiment.task.config),
-                "algorithm_config": experiment.algorithm_config,
-                "model_config": experiment.model_config,
-                "critic_model_config": experiment.critic_model_config,
-                "share_policy_params": experiment.config.share_policy_params,
-                "frames": experiment.total_frames,
-                "iterations": experiment.n_iters_performed,
-                "seed": experiment.seed,
-                "state_dict": policy.state_dict(),
-            },
-            path,
-        )
-        written[group] = path
-    return written
+    """Writes ``<out_dir>/<group>.pt`` for every group of ``experiment``: all of them or, on any
+    error, none. A policy whose configs pickle a class that :func:`load_group_policy` would refuse
+    is an error here, not when it is loaded."""
+    paths = {group: Path(out_dir) / f"{group}.pt" for group in experiment.group_policies}
+    with atomic_paths(paths.values()) as temporaries:
+        for (group, policy), temporary in zip(experiment.group_policies.items(), temporaries):
+            _save_group_policy(experiment, group, policy, temporary)
+            refused = refused_globals(temporary)
+            if refused:
+                raise ValueError(
+                    f"the policy of group {group!r} for {paths[group]} pickles {', '.join(refused)}, which "
+                    "load_group_policy refuses; add them to policy_io.POLICY_FILE_GLOBALS if unpickling "
+                    "them only constructs objects"
+                )
+    return paths
 
 
-def _evaluation_only_config(save_folder: Path, share_policy_params: bool) -> ExperimentConfig:
+def _save_group_policy(experiment: Experiment, group: str, policy: TensorDictModuleBase, path: Path) -> None:
+    torch.save(
+        {
+            "format": FORMAT,
+            "group": group,
+            "task_name": task_name(experiment),
+            "task_config": copy.deepcopy(experiment.task.config),
+            "algorithm_config": experiment.algorithm_config,
+            "model_config": experiment.model_config,
+            "critic_model_config": experiment.critic_model_config,
+            "share_policy_params": experiment.config.share_policy_params,
+            "frames": experiment.total_frames,
+            "iterations": experiment.n_iters_performed,
+            "seed": experiment.seed,
+            "state_dict": policy.state_dict(),
+        },
+        path,
+    )
+
+
+def _evaluation_only_config(share_policy_params: bool) -> ExperimentConfig:
     config = ExperimentConfig.get_from_yaml()
     config.share_policy_params = share_policy_params
     config.max_n_iters = 0
@@ -122,9 +234,21 @@ def _evaluation_only_config(save_folder: Path, share_policy_params: bool) -> Exp
     config.create_json = False
     config.on_policy_collected_frames_per_batch = config.off_policy_collected_frames_per_batch = 10
     config.on_policy_n_envs_per_worker = config.off_policy_n_envs_per_worker = 1
-    config.save_folder = str(save_folder)
-    save_folder.mkdir(parents=True, exist_ok=True)
     return config
+
+
+def _evaluation_experiment(config: ExperimentConfig, scratch: Optional[Path], **experiment_arguments) -> Experiment:
+    """An experiment built to play, not to train: BenchMARL writes its config.pkl into a folder
+    of ``scratch`` when it builds it and reads nothing there afterwards (no loggers, no
+    checkpoints), so without a ``scratch`` that folder is a temporary one, removed once built."""
+    config = copy.copy(config)
+    if scratch is not None:
+        Path(scratch).mkdir(parents=True, exist_ok=True)
+        config.save_folder = str(scratch)
+        return Experiment(config=config, **experiment_arguments)
+    with tempfile.TemporaryDirectory(prefix="benchmarl_gaingain_load_") as folder:
+        config.save_folder = folder
+        return Experiment(config=config, **experiment_arguments)
 
 
 def load_group_policy(
@@ -133,22 +257,22 @@ def load_group_policy(
     group: Optional[str] = None,
     expected_task: Optional[str] = None,
     task_overrides: Optional[Dict[str, Any]] = None,
-    scratch: Path = Path("/tmp/benchmarl_gaingain_eval"),
+    scratch: Optional[Path] = None,
 ) -> LoadedPolicy:
     """Loads an exported policy file, or a BenchMARL checkpoint (then ``group`` is required).
 
     ``task_overrides`` change the task config for evaluation (e.g. more agents, a number of
-    environments), never the policy. Errors name the file and what was expected.
+    environments), never the policy. ``scratch`` is where BenchMARL writes the rebuilt
+    experiment's folder; by default a temporary folder that the load removes. Errors name the
+    file and what was expected.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"policy file {path} does not exist")
-    payload = torch.load(path, map_location="cpu", weights_only=False)
-    if isinstance(payload, dict) and payload.get("format") == FORMAT:
-        meta = payload
-        if group is not None and group != meta["group"]:
-            raise ValueError(f"{path} holds the policy of group {meta['group']!r}, expected group {group!r}")
-    elif isinstance(payload, dict) and "state" in payload and any(k.startswith("loss_") for k in payload):
+    payload = read_policy_or_checkpoint(path)
+    if isinstance(payload, dict) and "format" in payload:
+        meta = _policy_file_meta(path, payload, group)
+    elif is_checkpoint(payload):
         meta = _checkpoint_meta(path, group)
     else:
         raise ValueError(f"{path} is neither a benchmarl-gaingain policy file ({FORMAT}) nor a BenchMARL checkpoint")
@@ -158,13 +282,14 @@ def load_group_policy(
         raise ValueError(f"{path}: task {meta['task_name']!r} is not registered in BenchMARL")
 
     task_config = {**meta["task_config"], **(task_overrides or {})}
-    experiment = Experiment(
+    experiment = _evaluation_experiment(
+        _evaluation_only_config(meta["share_policy_params"]),
+        scratch,
         task=task_config_registry[meta["task_name"]].get_task(task_config),
         algorithm_config=meta["algorithm_config"],
         model_config=meta["model_config"],
         critic_model_config=meta["critic_model_config"],
         seed=meta["seed"],
-        config=_evaluation_only_config(scratch, meta["share_policy_params"]),
     )
     if meta["group"] not in experiment.group_policies:
         raise ValueError(
@@ -177,7 +302,7 @@ def load_group_policy(
         group=meta["group"],
         task_name=meta["task_name"],
         task_config=task_config,
-        algorithm=type(meta["algorithm_config"]).__name__.removesuffix("Config").lower(),
+        algorithm=algorithm_name(meta["algorithm_config"]),
         model_name=model_name(meta["model_config"]),
         frames=meta["frames"],
         policy=policy,
@@ -186,7 +311,19 @@ def load_group_policy(
     )
 
 
+def _policy_file_meta(path: Path, payload: Dict[str, Any], group: Optional[str]) -> Dict[str, Any]:
+    if payload["format"] != FORMAT:
+        raise ValueError(f"{path} is a policy file of format {payload['format']!r}; expected {FORMAT}")
+    missing = [key for key in POLICY_KEYS if key not in payload]
+    if missing:
+        raise ValueError(f"{path} is not a complete {FORMAT} policy file: it lacks {', '.join(missing)}")
+    if group is not None and group != payload["group"]:
+        raise ValueError(f"{path} holds the policy of group {payload['group']!r}, expected group {group!r}")
+    return payload
+
+
 def _checkpoint_meta(path: Path, group: Optional[str]) -> Dict[str, Any]:
+    """The policy file's entries of a checkpoint that :func:`read_policy_or_checkpoint` has read."""
     from benchmarl.hydra_config import reload_experiment_from_file
 
     if group is None:
@@ -211,13 +348,14 @@ def _checkpoint_meta(path: Path, group: Optional[str]) -> Dict[str, Any]:
 def untrained_like(trained: LoadedPolicy, seed: int) -> LoadedPolicy:
     """The same architecture, task and algorithm with freshly initialised weights (frames 0):
     the baseline that tells whether training did anything."""
-    experiment = Experiment(
+    experiment = _evaluation_experiment(
+        trained.experiment.config,
+        None,
         task=trained.experiment.task,
         algorithm_config=trained.experiment.algorithm_config,
         model_config=trained.experiment.model_config,
         critic_model_config=trained.experiment.critic_model_config,
         seed=seed,
-        config=trained.experiment.config,
     )
     return replace(
         trained,

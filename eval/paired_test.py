@@ -14,9 +14,12 @@ breaches, a defence-side team with fewer (``benchmarl_gaingain/evaluation.py``);
 out. H0 "the candidate does not win more than it loses" is tested one-sided
 (scipy.stats.binomtest), with a Wilson interval on the win rate. ``--all`` runs, for every role,
 ours against each challenged architecture with the other roles played by each architecture, and
-writes paired_tests.csv, paired_tests.json and paired_tests.png (Simple Tag: under
-results/simple_tag/<folder name>/; the perimeter game: policies/perimeter -> results/perimeter/;
-with --out, under OUT/<folder name>/).
+writes paired_tests.csv, paired_tests.json and paired_tests.png. A folder inside ./policies/
+writes under results/simple_tag/<its path below policies/> (policies/mappo ->
+results/simple_tag/mappo/), the perimeter game's under results/<its path below policies/>
+(policies/perimeter -> results/perimeter/); with --out, under OUT/<folder name>/, which any
+other folder needs: its name alone would send mix/mappo and /data/seed1/mappo to the same
+place. Files of an earlier run are replaced only with --overwrite.
 
     python eval/paired_test.py --all policies/mappo --against-untrained --against-random
 
@@ -43,7 +46,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Dict, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Tuple
 
 import matplotlib
 
@@ -52,17 +55,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from benchmarl_gaingain.evaluation import compare_role, compare_to_reference, game_of, game_roles, RANDOM_OPPONENTS_SEED_OFFSET  # noqa: E402
+from benchmarl_gaingain.evaluation import compare_role, compare_to_reference, game_of, game_roles, load_policy_folder, RANDOM_OPPONENTS_SEED_OFFSET  # noqa: E402
+from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, json_safe, OutputExistsError, write_json  # noqa: E402
 from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, random_teams, sampled_like, untrained_like  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
 CHALLENGED = ("mlp", "radius_gnn")
 LABELS = {"attention_gain": "ours", "mlp": "MLP", "radius_gnn": "GNN", "gnn": "GNN"}
+POLICIES = Path("policies")  # the folders with a default output folder lie inside it
 # Tasks whose --all tables go next to their experiment's results when --out is not given:
 # policies/<path> -> results/<path> (policies/perimeter -> results/perimeter).
 MIRRORED_TASKS = ("gaingain/perimeter_defence",)
-SIMPLE_TAG_RESULTS = Path("results/simple_tag")  # + the folder's name (results/simple_tag/mappo)
+SIMPLE_TAG_RESULTS = Path("results/simple_tag")  # + the path below policies/ (results/simple_tag/mappo)
 # Reference players of "is training better than ...": name -> (player built from a trained
 # policy and a seed, its name in the table's challenged column given the trained architecture).
 BASELINES: Dict[str, Tuple[Callable[[LoadedPolicy, int], LoadedPolicy], Callable[[str], str]]] = {
@@ -75,20 +80,12 @@ REFERENCE_OPPONENTS = ("own", "all")
 
 
 def load_folder(folder: Path) -> dict:
-    """Every policy under ``folder/<architecture>/``, keyed by (architecture, role)."""
+    """Every policy under ``folder/<architecture>/`` (checked against its place by
+    ``evaluation.load_policy_folder``), keyed by (architecture, role)."""
     policies = {}
-    for architecture in (CANDIDATE, *CHALLENGED):
-        directory = folder / architecture
-        files = sorted(directory.glob("*.pt")) if directory.is_dir() else []
-        if not files:
-            raise FileNotFoundError(f"no policy files for architecture {architecture!r} in {directory}")
-        for path in files:
-            policy = load_group_policy(path)
-            roles = {group: role for role, group in game_roles(policy).items()}
-            policies[architecture, roles[policy.group]] = policy
-    tasks = {policy.task_name for policy in policies.values()}
-    if len(tasks) != 1:
-        raise ValueError(f"policies under {folder} come from different tasks: {sorted(tasks)}")
+    for (architecture, group), policy in load_policy_folder(folder, (CANDIDATE, *CHALLENGED)).items():
+        role_of = {role_group: role for role, role_group in game_roles(policy).items()}
+        policies[architecture, role_of[group]] = policy
     for key in itertools.product((CANDIDATE, *CHALLENGED), folder_roles(policies)):
         if key not in policies:
             raise FileNotFoundError(f"{folder / key[0]} has no {key[1]} policy")
@@ -110,11 +107,28 @@ def folder_task(policies: dict) -> str:
 
 
 def default_out(folder: Path, task_name: str) -> Path:
-    if task_name not in MIRRORED_TASKS:
-        return SIMPLE_TAG_RESULTS / folder.name
-    parts = folder.parts
-    below = parts[len(parts) - parts[::-1].index("policies"):] if "policies" in parts else (folder.name,)
-    return Path("results", *below)
+    """The output folder of a policy folder inside ./policies/: results/simple_tag/ (Simple
+    Tag) or results/ (:data:`MIRRORED_TASKS`) + its path below policies/, one output folder
+    per policy folder. Any other folder has none (ValueError): its tables need --out."""
+    try:
+        below = folder.resolve().relative_to(POLICIES.resolve())
+    except ValueError:
+        raise ValueError(
+            f"{folder} is not inside {POLICIES}/, so its tables have no default folder: pass --out "
+            f"(tables go to OUT/{folder.name}/)"
+        ) from None
+    return Path("results", below) if task_name in MIRRORED_TASKS else SIMPLE_TAG_RESULTS / below
+
+
+def output_names(baselines: List[str]) -> List[str]:
+    """The files a --all run writes into each output folder."""
+    tables = ["paired_tests", *(f"trained_vs_{baseline}" for baseline in baselines)]
+    return [*(f"{table}.{kind}" for table in tables for kind in ("csv", "png")), "paired_tests.json"]
+
+
+def write_table(table: pd.DataFrame, path: Path) -> None:
+    with atomic_path(path) as partial:
+        table.to_csv(partial, index=False)
 
 
 def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optional[dict] = None) -> pd.DataFrame:
@@ -137,21 +151,18 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
             }
         )
     table = pd.DataFrame(rows)
-    out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / "paired_tests.csv", index=False)
-    (out / "paired_tests.json").write_text(
-        json.dumps(
-            {
-                "command": " ".join(["python", *sys.argv]),
-                "policies": str(folder),
-                "episodes": episodes,
-                "seed": seed,
-                "rejected": int(table["rejected"].sum()),
-                "comparisons": len(table),
-                "versions": package_versions(),
-            },
-            indent=2,
-        )
+    write_table(table, out / "paired_tests.csv")
+    write_json(
+        out / "paired_tests.json",
+        {
+            "command": " ".join(["python", *sys.argv]),
+            "policies": str(folder),
+            "episodes": episodes,
+            "seed": seed,
+            "rejected": int(table["rejected"].sum()),
+            "comparisons": len(table),
+            "versions": package_versions(),
+        },
     )
     plot(table, out / "paired_tests.png", title=f"{folder.name}: ours vs challenged ({episodes} paired episodes)")
     return table
@@ -192,8 +203,7 @@ def run_against_baseline(
         comparison = compare_to_reference(trained, build, teams, role, episodes, seed)
         rows.append({**comparison.to_row(), "challenged": label(architecture), "trained_frames": trained.frames})
     table = pd.DataFrame(rows)
-    out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / f"trained_vs_{baseline}.csv", index=False)
+    write_table(table, out / f"trained_vs_{baseline}.csv")
     plot_reference(table, out / f"trained_vs_{baseline}.png", title=f"{folder.name}: trained vs {baseline} ({episodes} paired episodes)")
     return table
 
@@ -231,7 +241,8 @@ def plot(table: pd.DataFrame, path: Path, title: str) -> None:
     axes[0, 0].set_ylabel("win rate of ours (95% Wilson CI); * p < 0.05")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as partial:
+        fig.savefig(partial, dpi=120)
     plt.close(fig)
 
 
@@ -259,8 +270,42 @@ def plot_reference(table: pd.DataFrame, path: Path, title: str) -> None:
     fig.colorbar(image, ax=ax, label="win rate of the trained policy; * p < 0.05")
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as partial:
+        fig.savefig(partial, dpi=120)
     plt.close(fig)
+
+
+def default_folders(parser: argparse.ArgumentParser) -> List[Path]:
+    """Without --all: every policies/<folder>/ that holds an attention_gain/ folder."""
+    folders = sorted(p for p in POLICIES.iterdir() if p.is_dir() and (p / CANDIDATE).is_dir()) if POLICIES.is_dir() else []
+    if not folders:
+        parser.error(
+            f"no --all folders given, and no {POLICIES}/<folder>/{CANDIDATE}/ in {Path.cwd()}: run from the "
+            f"repository root, or pass --all FOLDER (a folder with {CANDIDATE}/, {'/, '.join(CHALLENGED)}/)"
+        )
+    return folders
+
+
+def planned_runs(parser: argparse.ArgumentParser, folders: List[Path], out: Optional[Path]) -> Dict[Path, Tuple[dict, Path]]:
+    """Policy folder -> (its loaded policies, its output folder), refusing two folders that would
+    write the same output folder before anything runs."""
+    plan, writers = {}, {}
+    for folder in folders:
+        if not folder.is_dir():
+            parser.error(f"--all {folder}: no such folder")
+        policies = load_folder(folder)
+        try:
+            destination = out / folder.name if out else default_out(folder, folder_task(policies))
+        except ValueError as error:
+            parser.error(str(error))
+        if destination.resolve() in writers:
+            parser.error(
+                f"{writers[destination.resolve()]} and {folder} would both write {destination}: "
+                "run them one at a time with different --out"
+            )
+        writers[destination.resolve()] = folder
+        plan[folder] = policies, destination
+    return plan
 
 
 def main() -> None:
@@ -270,12 +315,13 @@ def main() -> None:
     parser.add_argument("--candidate", type=Path)
     parser.add_argument("--challenged", type=Path)
     parser.add_argument("--opponent", type=Path, nargs="+", help="the fixed policy of every other role")
-    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--episodes", type=int_at_least(1), default=500)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--out", type=Path, help="tables go to OUT/<folder name>; default results/simple_tag/<folder name> "
-        "(Simple Tag), results/<folder below policies/> (perimeter)"
+        "--out", type=Path, help="tables go to OUT/<folder name>; default, for a folder inside policies/, "
+        "results/simple_tag/<path below policies/> (Simple Tag), results/<path below policies/> (perimeter)"
     )
+    parser.add_argument("--overwrite", action="store_true", help="replace the tables of an earlier run")
     parser.add_argument(
         "--against-untrained", action="store_true", help="also test each trained policy against untrained weights"
     )
@@ -304,20 +350,23 @@ def main() -> None:
         if args.role not in game_roles(candidate):
             parser.error(f"--role {args.role!r}: the roles of {candidate.task_name!r} are {list(game_roles(candidate))}")
         row = compare_role(candidate, challenged, opponents, args.role, args.episodes, args.seed).to_row()
-        print(json.dumps(row, indent=2))
+        # strict JSON: the win rate and its interval are NaN, written null, when every episode ties
+        print(json.dumps(json_safe(row), indent=2, allow_nan=False))
         return
-    folders = args.all or sorted(p for p in Path("policies").iterdir() if p.is_dir() and (p / CANDIDATE).is_dir())
-    if not folders:
-        parser.error("no policy folders: pass --all policies/<algorithm> (each with attention_gain/, mlp/, radius_gnn/)")
-    for folder in folders:
-        policies = load_folder(folder)
-        out = args.out / folder.name if args.out else default_out(folder, folder_task(policies))
+    baselines = [name for name in BASELINES if getattr(args, f"against_{name}")]
+    plan = planned_runs(parser, args.all or default_folders(parser), args.out)
+    try:
+        for _, out in plan.values():
+            claim_output_dir(out, args.overwrite, output_names(baselines))
+    except OutputExistsError as error:
+        parser.error(str(error))
+    for folder, (policies, out) in plan.items():
         table = run_all(folder, args.episodes, args.seed, out, policies)
         print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "ci_low", "ci_high", "p_value", "rejected"]].to_string(index=False))
         print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected")
         metric = game_of(folder_task(policies)).metric_name
         means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]
-        for baseline in (name for name in BASELINES if getattr(args, f"against_{name}")):
+        for baseline in baselines:
             against = run_against_baseline(
                 folder, args.episodes, args.seed, out, baseline, policies, args.reference_opponents
             )

@@ -3,6 +3,7 @@ BenchMARL deterministic action from that agent's own inputs, for any number of n
 to the export's maximum; masked neighbours do not matter; wrong inputs are refused by name."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from benchmarl.models import MlpConfig
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from benchmarl_gaingain import agent_export
 from benchmarl_gaingain.agent_export import (
     agent_policy,
     AgentPolicy,
@@ -27,6 +29,7 @@ from benchmarl_gaingain.agent_export import (
 )
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
+from benchmarl_gaingain.output_files import OutputExistsError
 from benchmarl_gaingain.policy_io import load_group_policy
 from gain_specs import simple_tag_model
 from test_plugin import tiny_experiment_config
@@ -237,3 +240,56 @@ def test_other_layouts_and_bad_agents_are_refused():
         AgentPolicy(model, 0, -bounds, bounds)
     with pytest.raises(ValueError, match=r"agent=5: expected an agent index in \[0, 3\)"):
         AgentPolicy(simple_tag_model(out="logits", token_layout="simple_tag"), 5, -bounds, bounds)
+
+
+POLICY_FILE = REPO / GAMES["pursuit_evasion"][0]
+
+
+def test_an_agent_outside_the_team_is_refused_by_value_and_range(tmp_path):
+    with pytest.raises(ValueError, match=r"agent=5: expected an agent index in \[0, 3\) of group 'pursuer'"):
+        main([str(POLICY_FILE), "--out", str(tmp_path / "pursuer"), "--agent", "5"])
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "option, value, message",
+    [
+        ("--agent", "-1", "-1: expected an integer of at least 0"),
+        ("--max-neighbours", "0", "0: expected an integer of at least 1"),
+    ],
+)
+def test_meaningless_options_are_refused_by_the_command_line(tmp_path, capsys, option, value, message):
+    with pytest.raises(SystemExit):
+        main([str(POLICY_FILE), "--out", str(tmp_path / "pursuer"), option, value])
+    assert f"argument {option}: {message}" in capsys.readouterr().err
+
+
+def fake_exporter(content):
+    def export(policy, path):
+        Path(path).write_text(content)
+
+    return export
+
+
+def test_existing_files_are_replaced_only_with_overwrite(tmp_path, monkeypatch):
+    monkeypatch.setattr(agent_export, "to_torchscript", fake_exporter("torchscript"))
+    monkeypatch.setattr(agent_export, "to_onnx", fake_exporter("onnx"))
+    (tmp_path / "pursuer.json").write_text("an earlier export's")
+    existing = rf"{re.escape(str(tmp_path))} already holds pursuer.json; pass --overwrite"
+    with pytest.raises(OutputExistsError, match=existing):
+        main([str(POLICY_FILE), "--out", str(tmp_path / "pursuer")])
+    assert {path.name for path in tmp_path.iterdir()} == {"pursuer.json"}
+    main([str(POLICY_FILE), "--out", str(tmp_path / "pursuer"), "--overwrite"])
+    assert {path.name for path in tmp_path.iterdir()} == {"pursuer.pt", "pursuer.onnx", "pursuer.json"}
+    assert (tmp_path / "pursuer.onnx").read_text() == "onnx"
+    assert json.loads((tmp_path / "pursuer.json").read_text())["group"] == "pursuer"
+
+
+def test_an_interrupted_export_leaves_none_of_its_files(tmp_path, monkeypatch):
+    def interrupted(policy, path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(agent_export, "to_onnx", interrupted)  # after the TorchScript file is written
+    with pytest.raises(KeyboardInterrupt):
+        main([str(POLICY_FILE), "--out", str(tmp_path / "pursuer")])
+    assert list(tmp_path.iterdir()) == []

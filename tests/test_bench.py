@@ -20,7 +20,7 @@ def test_cuda_throughput_skips_cleanly_without_a_gpu(tmp_path):
     assert "no CUDA device on this machine; skipped" in result.stdout and not (tmp_path / "results").exists()
 
 
-@pytest.mark.parametrize("argument, message", [("--iterations=0", "expected a positive integer, got 0"),
+@pytest.mark.parametrize("argument, message", [("--iterations=0", "0: expected an integer of at least 1"),
                                                ("--task=vmas/nope", "'vmas/nope' is not a BenchMARL task")])
 def test_throughput_refuses_bad_settings(tmp_path, argument, message):
     result = subprocess.run([sys.executable, str(BENCH / "train_throughput.py"), argument],

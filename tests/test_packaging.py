@@ -1,6 +1,7 @@
 """The package as a wheel: what `pip install .` (not editable) ships, used from another folder,
 and what `import benchmarl_gaingain` makes visible to BenchMARL."""
 
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -46,8 +47,12 @@ USE_INSTALLED_WHEEL = textwrap.dedent(
 @pytest.fixture(scope="module")
 def wheel_root(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
+    # build from a copy of the sources: setuptools leaves a build/ folder where it builds
+    source = out / "source"
+    shutil.copytree(REPO, source, ignore=shutil.ignore_patterns(
+        ".git", ".venv", ".ci-venv", "build", "*.egg-info", "results", "policies", "__pycache__"))
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "--quiet", "-w", str(out)],
+        [sys.executable, "-m", "pip", "wheel", str(source), "--no-deps", "--quiet", "-w", str(out)],
         check=True, capture_output=True, text=True,
     )
     (wheel,) = out.glob("benchmarl_gaingain-*.whl")

@@ -1,7 +1,7 @@
 """`python eval/paired_test.py`: the 12 comparisons of a policy folder, on the 3v3 game."""
 
 import importlib.util
-import json
+import shutil
 from pathlib import Path
 
 import pandas as pd
@@ -15,10 +15,12 @@ from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.policy_io import export_group_policies
 from test_evaluation import CLOSE_ATTACK
+from test_outputs_cli import Claimed, claimed, strict_json
 from test_perimeter_defence import tiny_experiment
 from test_plugin import tiny_experiment_config
 
 SCRIPT = Path(__file__).resolve().parents[1] / "eval" / "paired_test.py"
+COMMITTED = SCRIPT.parents[1] / "policies"
 
 
 def load_script():
@@ -55,7 +57,7 @@ def test_all_comparisons_write_table_json_and_figure(policy_folder, tmp_path):
     assert ((table["wins"] + table["losses"] + table["ties"]) == 6).all()
     saved = pd.read_csv(tmp_path / "paired_tests.csv")
     assert len(saved) == 12 and (tmp_path / "paired_tests.png").stat().st_size > 0
-    summary = json.loads((tmp_path / "paired_tests.json").read_text())
+    summary = strict_json((tmp_path / "paired_tests.json").read_text())
     assert summary["comparisons"] == 12 and summary["episodes"] == 6 and "versions" in summary
 
 
@@ -104,7 +106,7 @@ def test_reference_tests_against_every_opponent(policy_folder, tmp_path):
 
 def test_committed_mappo_pursuers_beat_random_ones(tmp_path):
     paired_test = load_script()
-    folder = SCRIPT.parents[1] / "policies" / "mappo"
+    folder = COMMITTED / "mappo"
     # 48 episodes: ours' pursuers tie some of them (a tenth at 450k frames: 55 of 500 in trained_vs_random.csv)
     table = paired_test.run_against_random(folder, episodes=48, seed=0, out=tmp_path)
     assert (tmp_path / "trained_vs_random.csv").exists() and len(table) == 6
@@ -112,7 +114,13 @@ def test_committed_mappo_pursuers_beat_random_ones(tmp_path):
     # catches per episode: at most one per evader (3) and step (100)
     means = table[["candidate_mean_catches", "challenged_mean_catches"]]
     assert ((means >= 0) & (means <= 300)).all().all()
+    # stats.wilson_interval contains its estimate by construction (statsmodels' bound alone gave
+    # 0.9999999999999999 at a win rate of 1.0 on one machine).
     assert ((table["ci_low"] <= table["win_rate"]) & (table["win_rate"] <= table["ci_high"])).all()
+    # The games are chaotic: float rounding differs between machines (CPU, BLAS, torch build) and
+    # moves individual catches, so only assertions with wide margins belong here. On the
+    # project's machine the pursuers won 37-5, 45-0 and 30-4 (p <= 3e-6, against alpha = 0.05)
+    # and caught 13.3, 7.3 and 15.1 per episode against random pursuers' 2.0, 0.6 and 0.8.
     pursuers = table[table["role"] == "pursuer"]
     assert len(pursuers) == 3 and pursuers["rejected"].all()
     assert (pursuers["candidate_mean_catches"] > pursuers["challenged_mean_catches"]).all()
@@ -150,6 +158,19 @@ def test_every_perimeter_team_against_random_actions(perimeter_folder, tmp_path)
     assert (table["challenged_mean_breaches"] >= 0).all() and (tmp_path / "trained_vs_random.csv").exists()
 
 
+def test_a_comparison_that_ties_every_episode_prints_strict_json(perimeter_folder, monkeypatch, capsys):
+    paired_test = load_script()
+    defender = str(perimeter_folder / "attention_gain" / "defender.pt")
+    monkeypatch.setattr(
+        "sys.argv",
+        ["paired_test.py", "--role", "defender", "--episodes", "3", "--candidate", defender, "--challenged", defender,
+         "--opponent", str(perimeter_folder / "radius_gnn" / "attacker.pt")],
+    )
+    paired_test.main()
+    row = strict_json(capsys.readouterr().out)
+    assert row["ties"] == 3 and row["win_rate"] is None and row["ci_low"] is None and row["p_value"] == 1.0
+
+
 def test_one_perimeter_team_from_the_command_line(perimeter_folder, monkeypatch, capsys):
     paired_test = load_script()
     monkeypatch.setattr(
@@ -160,7 +181,7 @@ def test_one_perimeter_team_from_the_command_line(perimeter_folder, monkeypatch,
          "--opponent", str(perimeter_folder / "radius_gnn" / "attacker.pt")],
     )
     paired_test.main()
-    row = json.loads(capsys.readouterr().out)
+    row = strict_json(capsys.readouterr().out)
     assert row["role"] == "defender" and row["opponent"] == "radius_gnn"
     assert row["wins"] + row["losses"] + row["ties"] == 3
 
@@ -169,6 +190,105 @@ def test_perimeter_tables_go_next_to_the_experiment_results():
     paired_test = load_script()
     assert paired_test.default_out(Path("policies/perimeter/quick"), "gaingain/perimeter_defence") == Path("results/perimeter/quick")
     assert paired_test.default_out(Path("policies/mappo"), "gaingain/simple_tag_3v3") == Path("results/simple_tag/mappo")
+
+
+def test_distinct_policy_folders_never_share_a_default_output_folder():
+    paired_test = load_script()
+    task = "gaingain/simple_tag_3v3"
+    inside = paired_test.default_out(Path("policies/mix/mappo"), task)
+    assert inside == Path("results/simple_tag/mix/mappo") != paired_test.default_out(Path("policies/mappo"), task)
+    assert paired_test.default_out(Path("policies/mappo").resolve(), task) == Path("results/simple_tag/mappo")
+    for outside in ("mix/mappo", "/data/seed1/mappo"):  # both named mappo: no default, --out
+        with pytest.raises(ValueError, match=f"{outside} is not inside policies/.*pass --out"):
+            paired_test.default_out(Path(outside), task)
+
+
+def test_a_folder_outside_policies_needs_out(policy_folder, monkeypatch, capsys):
+    paired_test = load_script()
+    monkeypatch.setattr("sys.argv", ["paired_test.py", "--all", str(policy_folder)])
+    with pytest.raises(SystemExit):
+        paired_test.main()
+    assert "is not inside policies/, so its tables have no default folder: pass --out" in capsys.readouterr().err
+
+
+def test_two_folders_of_one_name_are_refused_before_anything_runs(policy_folder, tmp_path, monkeypatch, capsys):
+    paired_test = load_script()
+    copy = shutil.copytree(policy_folder, tmp_path / "seed1" / "mappo")
+    monkeypatch.setattr(paired_test, "run_all", claimed)
+    monkeypatch.setattr(
+        "sys.argv", ["paired_test.py", "--all", str(policy_folder), str(copy), "--out", str(tmp_path / "out")]
+    )
+    with pytest.raises(SystemExit):
+        paired_test.main()
+    assert f"{policy_folder} and {copy} would both write {tmp_path / 'out' / 'mappo'}" in capsys.readouterr().err
+
+
+def test_a_second_run_into_a_folder_with_results_needs_overwrite(policy_folder, tmp_path, monkeypatch, capsys):
+    paired_test = load_script()
+    earlier = tmp_path / "out" / "mappo"
+    earlier.mkdir(parents=True)
+    (earlier / "trained_vs_random.csv").write_text("an earlier run's table")
+    monkeypatch.setattr(paired_test, "run_all", claimed)
+    monkeypatch.setattr(
+        "sys.argv", ["paired_test.py", "--all", str(policy_folder), "--out", str(tmp_path / "out"), "--against-random"]
+    )
+    with pytest.raises(SystemExit):
+        paired_test.main()
+    assert f"output folder {earlier} already holds trained_vs_random.csv; pass --overwrite" in capsys.readouterr().err
+    assert (earlier / "trained_vs_random.csv").read_text() == "an earlier run's table"
+    # A command writing other files into the folder (here: no --against-random) is not refused.
+    monkeypatch.setattr("sys.argv", ["paired_test.py", "--all", str(policy_folder), "--out", str(tmp_path / "out")])
+    with pytest.raises(Claimed):
+        paired_test.main()
+
+
+def test_no_arguments_and_no_policies_folder_says_what_it_looked_for(tmp_path, monkeypatch, capsys):
+    paired_test = load_script()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("sys.argv", ["paired_test.py"])
+    with pytest.raises(SystemExit):
+        paired_test.main()
+    error = capsys.readouterr().err
+    assert "no --all folders given, and no policies/<folder>/attention_gain/" in error and "pass --all FOLDER" in error
+
+
+@pytest.mark.parametrize("episodes", ["0", "-3"])
+def test_episodes_must_be_a_positive_count(episodes, monkeypatch, capsys):
+    paired_test = load_script()
+    monkeypatch.setattr(paired_test, "run_all", claimed)
+    monkeypatch.setattr("sys.argv", ["paired_test.py", "--all", "policies/mappo", "--episodes", episodes])
+    with pytest.raises(SystemExit):
+        paired_test.main()
+    assert f"argument --episodes: {episodes}: expected an integer of at least 1" in capsys.readouterr().err
+
+
+def test_a_stray_second_file_of_a_role_is_refused(policy_folder, tmp_path):
+    paired_test = load_script()
+    folder = shutil.copytree(policy_folder, tmp_path / "mappo")
+    # an older pursuer left next to the exported one: which one plays would depend on sorting
+    shutil.copyfile(folder / "mlp" / "pursuer.pt", folder / "mlp" / "pursuer_old.pt")
+    with pytest.raises(ValueError, match=r"mlp/pursuer.pt and .*mlp/pursuer_old.pt both hold the 'pursuer' policy"):
+        paired_test.load_folder(folder)
+
+
+def test_a_policy_in_another_architectures_folder_is_refused(policy_folder, tmp_path):
+    paired_test = load_script()
+    folder = shutil.copytree(policy_folder, tmp_path / "mappo")
+    shutil.copyfile(folder / "mlp" / "evader.pt", folder / "attention_gain" / "evader.pt")
+    with pytest.raises(ValueError, match=r"attention_gain/evader.pt holds a 'mlp' policy, but its folder .* is the 'attention_gain'"):
+        paired_test.load_folder(folder)
+
+
+def test_policies_of_another_algorithm_are_refused(policy_folder, tmp_path):
+    paired_test = load_script()
+    # MAPPO policies in a folder named after MADDPG
+    with pytest.raises(ValueError, match=r"named after the algorithm 'maddpg', but its policies were trained with 'mappo'"):
+        paired_test.load_folder(shutil.copytree(policy_folder, tmp_path / "maddpg"))
+    # one MADDPG pursuer (the committed one, same task) among MAPPO policies
+    folder = shutil.copytree(policy_folder, tmp_path / "mappo")
+    shutil.copyfile(COMMITTED / "maddpg" / "radius_gnn" / "pursuer.pt", folder / "radius_gnn" / "pursuer.pt")
+    with pytest.raises(ValueError, match=r"differ in algorithm: .*'maddpg': \[.*radius_gnn/pursuer.pt'\]"):
+        paired_test.load_folder(folder)
 
 
 def test_heatmap_cells_of_opponents_a_policy_did_not_meet_stay_blank():

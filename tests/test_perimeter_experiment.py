@@ -1,13 +1,12 @@
 """`python -m benchmarl_gaingain.experiments.perimeter`: every team trained per architecture,
 exported, evaluated; the CSV/JSON/PNG files it writes."""
 
-import json
-
 import pandas as pd
 import pytest
 
 from benchmarl_gaingain.experiments import perimeter
 from benchmarl_gaingain.policy_io import load_group_policy
+from test_outputs_cli import strict_json
 
 TINY = perimeter.Settings(iterations=2, envs=2, max_steps=10, epochs=1, minibatch_size=20, evaluation_episodes=4)
 TEAMS = ["attacker", "defender", "patroller", "scout"]
@@ -40,7 +39,7 @@ def test_training_and_evaluation_tables(finished):
     per_episode = saved[saved.metric != "breach_rate"]
     assert (per_episode.n == TINY.evaluation_episodes).all()
     assert (per_episode.ci_low <= per_episode["mean"] + 1e-9).all() and (per_episode["mean"] <= per_episode.ci_high + 1e-9).all()
-    summary = json.loads((root / "results" / "summary.json").read_text())
+    summary = strict_json((root / "results" / "summary.json").read_text())
     assert summary["command"] == "pytest" and summary["seed"] == 0 and "torch" in summary["versions"]
     assert set(summary["evaluation"]) == set(perimeter.ARCHITECTURES)
     for name in ("returns.png", "breach_rate.png"):

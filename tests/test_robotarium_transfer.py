@@ -3,7 +3,6 @@ observation and VMAS's point-mass step are reproduced, the arena map round-trips
 submission runs headless without torch, and the evaluation writes its results."""
 
 import copy
-import json
 import os
 import subprocess
 import sys
@@ -29,6 +28,7 @@ from benchmarl_gaingain.transfer.numpy_policy import (
     observations,
     TeamDynamics,
 )
+from test_outputs_cli import strict_json
 from test_plugin import tiny_experiment_config
 
 TASK = "gaingain/simple_tag_3v3"
@@ -209,7 +209,7 @@ def test_exported_submission_runs_headless_without_torch(policy_folder, tmp_path
     folder = robotarium.export_submission(policy_folder, tmp_path / "submission")
     files = sorted(p.name for p in folder.iterdir())
     assert files == ["evader.npz", "game.json", "main.py", "numpy_policy.py", "pursuer.npz"]
-    game = json.loads((folder / "game.json").read_text())
+    game = strict_json((folder / "game.json").read_text())
     assert np.array(game["initial_conditions"]).shape == (3, 6) and game["iterations"] == 5 * 30
     done = subprocess.run(
         [sys.executable, "-c", NO_TORCH, "--headless", "--iterations", "35"],
@@ -231,8 +231,20 @@ def test_run_writes_csv_json_and_figures(policy_folder, tmp_path):
     for column in ("vmas_catches", "robotarium_catches", "min_distance_m", "barrier_interventions"):
         assert column in saved
     assert (saved["min_distance_m"] > 0).all()
-    summary = json.loads((tmp_path / "summary.json").read_text())
+    summary = strict_json((tmp_path / "summary.json").read_text())
     assert summary["seed"] == 0 and summary["episodes"] == 2 and summary["versions"]["benchmarl"]
     assert "benchmarl_gaingain.transfer.robotarium" in summary["command"]
     for name in ("snapshots.png", "episode0.gif"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_without_the_simulator_the_command_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    for module in ("rps", "rps.robotarium", "cvxopt"):
+        monkeypatch.setitem(sys.modules, module, None)  # their import fails with ModuleNotFoundError
+    for command in (["--out", str(tmp_path / "out")], ["--export", str(tmp_path / "submission")]):
+        with pytest.raises(SystemExit):
+            robotarium.main(["--policies", str(tmp_path / "policies"), *command])
+        error = capsys.readouterr().err
+        assert "the Robotarium simulator is not installed" in error
+        assert 'pip install -e ".[robotarium]" (or: pip install robotarium-python-simulator cvxopt)' in error
+    assert sorted(tmp_path.iterdir()) == []  # refused before writing anything

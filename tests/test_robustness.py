@@ -2,7 +2,6 @@
 game, GNNs read flags without changing the nominal game, links at p = 1 and empty teams have
 their effect on catches, and --quick writes its files end to end."""
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +11,7 @@ import pytest
 from benchmarl_gaingain.evaluation import play as evaluation_play
 from benchmarl_gaingain.experiments import robustness
 from benchmarl_gaingain.models.radius_gnn import RadiusGnn
+from test_outputs_cli import strict_json
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies" / "mappo"
 EPISODES, SHORT = 6, {"max_steps": 30}
@@ -77,7 +77,7 @@ def test_quick_run_writes_tables_summary_and_figure(tmp_path):
     assert {"none", "pursuer 3->2 @10", "evader 3->2 @10"} <= set(teams.setting)
     beyond = teams[teams.setting.str.startswith("num_pursuers=5")]
     assert list(beyond.architecture) == ["attention_gain"] and "beyond the trained team size" in beyond.note.iloc[0]
-    summary = json.loads((out / "summary.json").read_text())
+    summary = strict_json((out / "summary.json").read_text())
     assert summary["seed"] == 0 and summary["quick"] and summary["versions"]["vmas"]
     assert "--quick" in summary["command"]
     assert set(summary["degradation"]) == {f"{a} ({r})" for a in ("attention_gain", "mlp", "radius_gnn")

@@ -2,7 +2,6 @@
 communication graph of the observations, batched instances, BenchMARL/hydra wiring, and the
 experiment functions on a tiny setting."""
 
-import json
 import math
 
 import pandas as pd
@@ -24,6 +23,7 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
     UnicycleNavigationClass,
     UnicycleNavigationTask,
 )
+from test_outputs_cli import strict_json
 from test_plugin import compose, TINY_RUN
 
 
@@ -203,5 +203,5 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
     seven = table[table.n_agents == 7].iloc[0]
     assert seven.normalized_cost_mean == pytest.approx(final.normalized_cost_mean)
     for name in ("comparison.json", "scalability.json"):
-        record = json.loads((results / name).read_text())
+        record = strict_json((results / name).read_text())
         assert record["command"] == "test" and record["seed"] == 0 and record["versions"]["vmas"]

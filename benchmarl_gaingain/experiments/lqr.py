@@ -1,6 +1,6 @@
 """Distributed linear quadratic regulation (paper Section ``subsec:lqr_results``).
 
-    OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out results/lqr]
+    OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out results/lqr] [--overwrite]
 
 On one game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0):
 
@@ -32,7 +32,9 @@ envs and runs ``epochs`` passes of ``minibatches`` minibatches over it. Other ch
 - the critic is BenchMARL's MLP on the task's global state (all states and k / K).
 
 Writes ``curves.csv`` (method, iteration, cost, seed, episodes = training episodes used so
-far), ``summary.json`` and ``cost_vs_iteration.png`` to ``--out``.
+far), ``summary.json`` and ``cost_vs_iteration.png`` to ``--out``: by default ``results/lqr/``,
+and ``results/lqr/quick/`` with ``--quick``, so that a smoke run never replaces the full
+results. Files of an earlier run are replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Dict, List
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
@@ -65,11 +67,14 @@ from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
 from benchmarl_gaingain.baselines.zeroth_order import zeroth_order_distributed_lqr
 from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.tasks.lqr_game import game_instance
 from benchmarl_gaingain.tasks.registry import GainGainClass, GainGainTask, STATE
 from benchmarl_gaingain.versions import package_versions
 
 GROUP = "agents"
+RESULTS = Path("results/lqr")
+OUTPUT_FILES = ("curves.csv", "summary.json", "cost_vs_iteration.png")
 EVALUATION_SEED = 2**31 - 1  # away from the small training seeds
 METHODS = {
     "centralized_lqr": "centralized LQR",
@@ -305,22 +310,33 @@ def plot(runs: Dict[str, MethodRun], path: Path, n_evaluation_episodes: int):
     )
     ax.legend()
     figure.tight_layout()
-    figure.savefig(path, dpi=150)
+    with atomic_path(path) as partial:
+        figure.savefig(partial, dpi=150)
 
 
-def main() -> None:
+def default_out(quick: bool) -> Path:
+    return RESULTS / ("quick" if quick else "")
+
+
+def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny iteration counts (a smoke run)")
+    parser.add_argument("--quick", action="store_true", help="tiny iteration counts (a smoke run), into results/lqr/quick")
     parser.add_argument("--seed", type=int, default=0, help="seed of training and of the zeroth-order method")
-    parser.add_argument("--out", type=Path, default=Path("results/lqr"))
-    parser.add_argument("--rl-iterations", type=int, help="MAPPO iterations, instead of the scale's")
-    args = parser.parse_args()
+    parser.add_argument("--out", type=Path, help="default results/lqr, with --quick results/lqr/quick")
+    parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run in --out")
+    parser.add_argument("--rl-iterations", type=int_at_least(1), help="MAPPO iterations, instead of the scale's")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    out = args.out or default_out(args.quick)
+    try:
+        claim_output_dir(out, args.overwrite, OUTPUT_FILES)
+    except OutputExistsError as error:
+        parser.error(str(error))
     torch.set_num_threads(1)
     started = time.perf_counter()
     settings = SETTINGS["quick" if args.quick else "full"]
     if args.rl_iterations is not None:
         settings = dataclasses.replace(settings, rl_iterations=args.rl_iterations)
-    args.out.mkdir(parents=True, exist_ok=True)
 
     task = lqr_task("known")
     instance = game_instance(
@@ -350,15 +366,15 @@ def main() -> None:
         run.details["gap_to_centralized"] = paired_gap(evaluation[method], evaluation["centralized_lqr"])
         run.details["gap_to_best_distributed"] = paired_gap(evaluation[method], evaluation[best_distributed])
 
-    with open(args.out / "curves.csv", "w", newline="") as f:
+    with atomic_path(out / "curves.csv") as partial, open(partial, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["method", "iteration", "cost", "seed", "episodes"])
         for method, run in runs.items():
             for iteration, cost in zip(run.iterations, run.costs):
                 writer.writerow([method, iteration, cost, args.seed, iteration * run.training_episodes_per_iteration])
-    plot(runs, args.out / "cost_vs_iteration.png", settings.evaluation_episodes)
+    plot(runs, out / "cost_vs_iteration.png", settings.evaluation_episodes)
     summary = dict(
-        command=" ".join(["python -m benchmarl_gaingain.experiments.lqr", *sys.argv[1:]]),
+        command=" ".join(["python -m benchmarl_gaingain.experiments.lqr", *argv]),
         seed=args.seed,
         scale="quick" if args.quick else "full",
         settings=dataclasses.asdict(settings),
@@ -373,7 +389,7 @@ def main() -> None:
         wall_time_s=time.perf_counter() - started,
         versions=package_versions(),
     )
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     print(json.dumps({m: run.details["evaluation_episode_cost"] for m, run in runs.items()}, indent=2))
 
 

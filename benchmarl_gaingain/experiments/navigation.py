@@ -26,13 +26,13 @@ policy stays of the same order for every N. Evaluation instances have seeds from
 disjoint from the training pool (seeds below the task's random_pool_size).
 
 ``--quick`` is a small setting (under 3 minutes on 2 cores, for CI) that writes under
-results/navigation/quick/ and policies/navigation/quick/, never over the full results.
+results/navigation/quick/ and policies/navigation/quick/, never over the full results. Files of
+an earlier run (results, and compare's policy) are replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shlex
 import sys
@@ -63,6 +63,7 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
     trajectory_metrics,
 )
 from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
 from benchmarl_gaingain.tasks.unicycle_navigation import (
     GROUP,
@@ -78,6 +79,11 @@ TRAINING_AGENTS = 7
 EVALUATION_SEED_OFFSET = 1_000_000
 RESULTS = Path("results/navigation")
 POLICIES = Path("policies/navigation")
+# What each experiment writes into the results folder (compare also writes <policy dir>/robots.pt).
+OUTPUT_FILES = {
+    "compare": ("comparison.csv", "comparison.png", "trajectories.png", "comparison.json"),
+    "scalability": ("scalability.csv", "scalability.png", "scalability.json"),
+}
 # Table scalability of the paper: normalised cost, mean and std over 20 instances.
 PAPER_SCALABILITY = {4: (277, 116), 7: (241, 103), 8: (308, 134), 10: (248, 84), 15: (290, 73)}
 
@@ -233,6 +239,16 @@ def solve_dp_ilqr(problems: Sequence[tuple[NavigationProblem, float]], budgets: 
     return rows, plans
 
 
+def _save(figure: Figure, path: Path) -> None:
+    with atomic_path(path) as partial:
+        figure.savefig(partial, dpi=120)
+
+
+def _write_table(table: pd.DataFrame, path: Path) -> None:
+    with atomic_path(path) as partial:
+        table.to_csv(partial, index=False)
+
+
 def _draw_paths(ax, plan: Plan, title: str) -> None:
     xs, goals, d_prox = plan.xs.numpy(), plan.problem.goals.numpy(), plan.problem.d_prox
     for i in range(xs.shape[1]):
@@ -257,7 +273,7 @@ def plot_trajectories(panels: Sequence[tuple[str, Plan]], path: Path) -> None:
         margin.plot(time_axis, (nearest - plan.problem.d_prox).numpy(), lw=1)
         margin.axhline(0.0, color="black", ls="--", lw=1)
         margin.set(xlabel="time [s]", ylabel="min_j d_ij - d_prox [m]", title="distance margin to d_prox")
-    figure.savefig(path, dpi=120)
+    _save(figure, path)
 
 
 def plot_comparison(table: pd.DataFrame, path: Path) -> None:
@@ -271,19 +287,18 @@ def plot_comparison(table: pd.DataFrame, path: Path) -> None:
         ax.fill_between(rows.iteration, (mean - std).clip(lower=1e-3), mean + std, alpha=0.2)
     ax.set(xlabel="iteration", ylabel="normalised cost  mean_i J_i / L²", yscale="log")
     ax.legend()
-    figure.savefig(path, dpi=120)
+    _save(figure, path)
 
 
 def _write_json(path: Path, command: str, settings: Settings, **content) -> None:
     record = {"command": command, "seed": settings.seed, "versions": package_versions(), "settings": asdict(settings)}
-    path.write_text(json.dumps({**record, **content}, indent=2, default=float))
+    write_json(path, {**record, **content})
 
 
 def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
     """Trains the policy (saved as ``<policy_dir>/robots.pt``), runs DP-iLQR on the same
     instances and writes the comparison files."""
     start = time.perf_counter()
-    results_dir.mkdir(parents=True, exist_ok=True)
     training_task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml()
     training_task.config["n_agents"] = TRAINING_AGENTS
     horizon = training_task.config["max_steps"]
@@ -312,7 +327,7 @@ def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: st
     problems = [task_instance(evaluator.task.config, seed) for seed in seeds]
     ilqr_rows, ilqr_plans = solve_dp_ilqr(problems, settings.ilqr_budgets)
     table = pd.DataFrame(evaluator.rows + ilqr_rows)
-    table.to_csv(results_dir / "comparison.csv", index=False)
+    _write_table(table, results_dir / "comparison.csv")
     plot_comparison(table, results_dir / "comparison.png")
     plot_trajectories(
         [
@@ -359,7 +374,6 @@ def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command
 
     Its parameters do not depend on the number of robots: policy_io rebuilds BenchMARL's policy
     module for the new group size (an experiment that is never run) and loads the state_dict."""
-    results_dir.mkdir(parents=True, exist_ok=True)
     policy_file = policy_dir / f"{GROUP}.pt"
     seeds = evaluation_seeds(settings.scalability_instances)
     rows, panels = [], []
@@ -379,7 +393,7 @@ def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command
             if n_agents != TRAINING_AGENTS:  # Fig. scalability shows the robots it was not trained on
                 panels.append(plans[0])
     table = pd.DataFrame(rows)
-    table.to_csv(results_dir / "scalability.csv", index=False)
+    _write_table(table, results_dir / "scalability.csv")
     print(format_scalability(table))
 
     columns = 2 if len(panels) > 1 else 1
@@ -387,7 +401,7 @@ def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command
     figure = Figure(figsize=(6 * columns, 6 * rows_of_panels), layout="constrained")
     for ax, plan in zip(figure.subplots(rows_of_panels, columns, squeeze=False).flat, panels):
         _draw_paths(ax, plan, f"{plan.problem.n_agents} robots")
-    figure.savefig(results_dir / "scalability.png", dpi=120)
+    _save(figure, results_dir / "scalability.png")
     _write_json(
         results_dir / "scalability.json",
         command,
@@ -400,6 +414,12 @@ def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command
     return table
 
 
+def default_dirs(quick: bool) -> tuple[Path, Path]:
+    """The results and policy folders: --quick's are quick/ subfolders of the full run's."""
+    subfolder = "quick" if quick else ""
+    return RESULTS / subfolder, POLICIES / subfolder
+
+
 def main(argv: Sequence[str]) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("experiment", choices=("compare", "scalability"))
@@ -407,14 +427,21 @@ def main(argv: Sequence[str]) -> None:
     parser.add_argument("--results-dir", type=Path, help="default results/navigation[/quick]")
     parser.add_argument("--policy-dir", type=Path, help=f"default policies/navigation[/quick]; file {GROUP}.pt")
     parser.add_argument("--seed", type=int, default=FULL.seed)
-    parser.add_argument("--iterations", type=int, help="MAPPO training iterations (default: the setting's)")
+    parser.add_argument("--iterations", type=int_at_least(1), help="MAPPO training iterations (default: the setting's)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run")
     args = parser.parse_args(argv)
     settings = replace(QUICK if args.quick else FULL, seed=args.seed)
     if args.iterations is not None:
         settings = replace(settings, iterations=args.iterations)
-    subfolder = "quick" if args.quick else ""
-    results_dir = args.results_dir or RESULTS / subfolder
-    policy_dir = args.policy_dir or POLICIES / subfolder
+    default_results, default_policies = default_dirs(args.quick)
+    results_dir = args.results_dir or default_results
+    policy_dir = args.policy_dir or default_policies
+    try:
+        claim_output_dir(results_dir, args.overwrite, OUTPUT_FILES[args.experiment])
+        if args.experiment == "compare":
+            claim_output_dir(policy_dir, args.overwrite, [f"{GROUP}.pt"])
+    except OutputExistsError as error:
+        parser.error(str(error))
     command = shlex.join(["python", "-m", __spec__.name, *argv])
     run = compare if args.experiment == "compare" else scalability
     run(settings, results_dir, policy_dir, command)

@@ -1,7 +1,7 @@
 """Every team of the perimeter-defence game trained with MAPPO, for each architecture.
 
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.perimeter [--quick] \\
-        [--iterations N] [--frames-per-iteration F] [--episodes E] [--seed S]
+        [--iterations N] [--frames-per-iteration F] [--episodes E] [--seed S] [--overwrite]
 
 For each architecture in {attention_gain (ours, ``token_layout=perimeter_defence``), radius_gnn
 (the GNN baseline, graph by radius over the own positions [2, 4]), mlp (BenchMARL's MLP
@@ -28,6 +28,7 @@ training job, one iteration took 18.7 s with attention_gain, 7.3 s with radius_g
 with the MLP: about 9.5, 3.7 and 2.4 minutes of training, plus under a minute of evaluation each.
 ``--quick`` (2 iterations of 500 frames, 50-step episodes, 20 evaluation episodes; under 3
 minutes in all) writes under ``results/perimeter/quick/`` and ``policies/perimeter/quick/``.
+Files of an earlier run (results and policy files) are replaced only with ``--overwrite``.
 The paired tests of the exported policies: ``python eval/paired_test.py --all policies/perimeter``.
 """
 
@@ -35,14 +36,13 @@ from __future__ import annotations
 
 import argparse
 import importlib.resources
-import json
 import shlex
 import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Dict, List, Sequence
+from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 import pandas as pd
@@ -51,15 +51,15 @@ from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Callback, Experiment, ExperimentConfig
 from benchmarl.models import MlpConfig
 from matplotlib.figure import Figure
-from statsmodels.stats.proportion import proportion_confint
 from tensordict import TensorDictBase
 
 from benchmarl_gaingain.evaluation import episode_metrics, rollout
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
+from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
-from benchmarl_gaingain.stats import confidence_interval
-from benchmarl_gaingain.tasks.perimeter_defence import TASK_NAME
+from benchmarl_gaingain.stats import confidence_interval, wilson_interval
+from benchmarl_gaingain.tasks.perimeter_defence import roles_of, TASK_NAME
 from benchmarl_gaingain.versions import package_versions
 
 ARCHITECTURES = ("attention_gain", "radius_gnn", "mlp")
@@ -67,6 +67,8 @@ MLP_3X256 = importlib.resources.files("benchmarl_gaingain.conf") / "model" / "la
 RESULTS = Path("results/perimeter")
 POLICIES = Path("policies/perimeter")
 EVENTS = ("breaches", "interceptions", "detections")
+# What a run writes into the results folder, besides BenchMARL's logs (new run folders each time).
+OUTPUT_FILES = ("training.csv", "evaluation.csv", "summary.json", "returns.png", "breach_rate.png")
 
 
 @dataclass(frozen=True)
@@ -147,7 +149,7 @@ def breach_rate(breaches: int, interceptions: int) -> Dict[str, float]:
     resolved = breaches + interceptions
     if resolved == 0:
         return {"mean": float("nan"), "ci_low": float("nan"), "ci_high": float("nan"), "n": 0}
-    low, high = proportion_confint(breaches, resolved, alpha=0.05, method="wilson")
+    low, high = wilson_interval(breaches, resolved)
     return {"mean": breaches / resolved, "ci_low": float(low), "ci_high": float(high), "n": resolved}
 
 
@@ -166,9 +168,14 @@ def evaluate(architecture: str, policy_files: Dict[str, Path], task_config: dict
     return rows
 
 
-def train(architecture: str, settings: Settings, results_dir: Path, policy_dir: Path):
+def training_task(settings: Settings):
     task = task_config_registry[TASK_NAME].get_from_yaml()
     task.config["max_steps"] = settings.max_steps
+    return task
+
+
+def train(architecture: str, settings: Settings, results_dir: Path, policy_dir: Path):
+    task = training_task(settings)
     curve = TrainingCurve(architecture, task.config, settings.frames_per_iteration)
     experiment = Experiment(
         task=task,
@@ -185,6 +192,11 @@ def train(architecture: str, settings: Settings, results_dir: Path, policy_dir: 
     return export_group_policies(experiment, policy_dir / architecture), curve.rows, seconds, dict(task.config)
 
 
+def _save(figure: Figure, path: Path) -> None:
+    with atomic_path(path) as partial:
+        figure.savefig(partial, dpi=120)
+
+
 def plot_returns(training: pd.DataFrame, teams: Sequence[str], path: Path) -> None:
     figure = Figure(figsize=(4.5 * len(teams), 3.8), layout="constrained")
     for ax, team in zip(figure.subplots(1, len(teams), squeeze=False)[0], teams):
@@ -192,7 +204,7 @@ def plot_returns(training: pd.DataFrame, teams: Sequence[str], path: Path) -> No
             ax.plot(rows.frames, rows[f"return_{team}"], marker=".", label=architecture)
         ax.set(title=team, xlabel="frames", ylabel="mean episode return (team reward)")
     ax.legend()
-    figure.savefig(path, dpi=120)
+    _save(figure, path)
 
 
 def plot_breaches(training: pd.DataFrame, evaluation: pd.DataFrame, path: Path) -> None:
@@ -210,11 +222,18 @@ def plot_breaches(training: pd.DataFrame, evaluation: pd.DataFrame, path: Path) 
         curve_ax.plot(rows.frames, rows.breaches, marker=".", label=architecture)
     curve_ax.set(xlabel="frames", ylabel="breaches per episode", title="training batches")
     curve_ax.legend()
-    figure.savefig(path, dpi=120)
+    _save(figure, path)
+
+
+def claim_outputs(settings: Settings, results_dir: Path, policy_dir: Path, architectures: Sequence[str], overwrite: bool) -> None:
+    """Refuses, before any training, folders that hold files this run would replace (OutputExistsError)."""
+    claim_output_dir(results_dir, overwrite, OUTPUT_FILES)
+    teams = roles_of(training_task(settings).config)
+    for architecture in architectures:
+        claim_output_dir(policy_dir / architecture, overwrite, [f"{team}.pt" for team in teams])
 
 
 def run(settings: Settings, results_dir: Path, policy_dir: Path, command: str, architectures: Sequence[str] = ARCHITECTURES) -> pd.DataFrame:
-    results_dir.mkdir(parents=True, exist_ok=True)
     training_rows, evaluation_rows, seconds, policies = [], [], {}, {}
     with tempfile.TemporaryDirectory() as scratch:
         for architecture in architectures:
@@ -223,8 +242,9 @@ def run(settings: Settings, results_dir: Path, policy_dir: Path, command: str, a
             policies[architecture] = {team: str(path) for team, path in files.items()}
             evaluation_rows += evaluate(architecture, files, task_config, settings, Path(scratch))
     training, evaluation = pd.DataFrame(training_rows), pd.DataFrame(evaluation_rows)
-    training.to_csv(results_dir / "training.csv", index=False)
-    evaluation.to_csv(results_dir / "evaluation.csv", index=False)
+    for table, name in ((training, "training.csv"), (evaluation, "evaluation.csv")):
+        with atomic_path(results_dir / name) as partial:
+            table.to_csv(partial, index=False)
     teams = list(policies[architectures[0]])
     plot_returns(training, teams, results_dir / "returns.png")
     plot_breaches(training, evaluation, results_dir / "breach_rate.png")
@@ -242,20 +262,27 @@ def run(settings: Settings, results_dir: Path, policy_dir: Path, command: str, a
             for architecture, rows in evaluation.groupby("architecture", sort=False)
         },
     }
-    (results_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    write_json(results_dir / "summary.json", summary)
     return evaluation
+
+
+def default_dirs(quick: bool) -> Tuple[Path, Path]:
+    """The results and policy folders: --quick's are quick/ subfolders of the full run's."""
+    subfolder = "quick" if quick else ""
+    return RESULTS / subfolder, POLICIES / subfolder
 
 
 def main(argv: Sequence[str]) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small setting, under results/perimeter/quick/")
-    parser.add_argument("--iterations", type=int, help="MAPPO iterations (default: the setting's)")
+    parser.add_argument("--iterations", type=int_at_least(1), help="MAPPO iterations (default: the setting's)")
     parser.add_argument("--frames-per-iteration", type=int, help="a multiple of the episode length")
-    parser.add_argument("--episodes", type=int, help="evaluation episodes (default: the setting's)")
+    parser.add_argument("--episodes", type=int_at_least(1), help="evaluation episodes (default: the setting's)")
     parser.add_argument("--seed", type=int, default=FULL.seed)
     parser.add_argument("--results-dir", type=Path, help="default results/perimeter[/quick]")
     parser.add_argument("--policy-dir", type=Path, help="default policies/perimeter[/quick]; <arch>/<team>.pt")
     parser.add_argument("--architectures", nargs="+", choices=ARCHITECTURES, default=list(ARCHITECTURES))
+    parser.add_argument("--overwrite", action="store_true", help="replace the results and policies of an earlier run")
     args = parser.parse_args(argv)
     settings = replace(QUICK if args.quick else FULL, seed=args.seed)
     if args.iterations is not None:
@@ -269,9 +296,14 @@ def main(argv: Sequence[str]) -> None:
                 f"episode length {settings.max_steps} (every env plays whole episodes)"
             )
         settings = replace(settings, envs=args.frames_per_iteration // settings.max_steps)
-    subfolder = "quick" if args.quick else ""
+    default_results, default_policies = default_dirs(args.quick)
+    results_dir, policy_dir = args.results_dir or default_results, args.policy_dir or default_policies
+    try:
+        claim_outputs(settings, results_dir, policy_dir, args.architectures, args.overwrite)
+    except OutputExistsError as error:
+        parser.error(str(error))
     command = shlex.join(["python", "-m", __spec__.name, *argv])
-    evaluation = run(settings, args.results_dir or RESULTS / subfolder, args.policy_dir or POLICIES / subfolder, command, args.architectures)
+    evaluation = run(settings, results_dir, policy_dir, command, args.architectures)
     print(evaluation.to_string(index=False))
 
 

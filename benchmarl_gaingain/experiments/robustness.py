@@ -1,7 +1,8 @@
 """Robustness of an exported policy set to link failures and team-size changes (issue 7).
 
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.robustness --policies policies/mappo \
-        [--episodes 100] [--seed 0] [--fixed-opponents attention_gain] [--quick] [--out results/robustness/mappo]
+        [--episodes 100] [--seed 0] [--fixed-opponents attention_gain] [--quick] [--out results/robustness/mappo] \
+        [--overwrite]
 
 ``--policies`` holds ``<architecture>/<group>.pt`` for every architecture (``policy_io``), all
 trained on one task. Nothing is retrained: the trained teams play the task with its robustness
@@ -30,7 +31,9 @@ defence: breaches); :data:`PROTOCOLS` adds per task the varied team (pursuers; d
 GNN's flag indices, so a new task plugs in with one entry in each. Writes
 ``link_failures.csv`` and ``team_changes.csv`` (mean metric per episode with a 95% Student-t
 interval over episodes), ``summary.json`` (command, seed, versions, how each architecture
-degrades) and ``robustness.png`` to ``--out``.
+degrades) and ``robustness.png`` to ``--out``: by default ``results/robustness/<policies folder
+name>/``, and ``--quick`` its ``quick/`` subfolder, so that a smoke run never replaces the full
+results. Files of an earlier run are replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -51,7 +54,8 @@ from matplotlib.figure import Figure
 
 from benchmarl_gaingain import evaluation
 from benchmarl_gaingain.models.radius_gnn import RadiusGnn
-from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy
+from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
+from benchmarl_gaingain.policy_io import LoadedPolicy
 from benchmarl_gaingain.stats import CONFIDENCE, confidence_interval
 from benchmarl_gaingain.tasks import perimeter_defence, simple_tag_3v3
 from benchmarl_gaingain.versions import package_versions
@@ -61,6 +65,8 @@ QUICK_LINK_FAILURE_PROBABILITIES = (0.0, 0.5)
 QUICK_MAX_STEPS = 20  # --quick is a smoke run: short episodes
 ALL_TEAMS = "all"
 NO_CHANGE = "none"
+RESULTS = Path("results/robustness")  # + the policies folder's name
+OUTPUT_FILES = ("link_failures.csv", "team_changes.csv", "summary.json", "robustness.png")
 
 
 # ---------------------------------------------------------------------------------- tasks
@@ -125,25 +131,13 @@ def load_policy_set(
     task_overrides: Optional[Dict] = None,
     only: Optional[Sequence[str]] = None,
 ) -> PolicySet:
-    """Every ``<architecture>/<group>.pt`` under ``folder`` (``only`` these architectures), on
-    the task with ``task_overrides``; GNNs read their edges from flags."""
-    folder = Path(folder)
-    directories = sorted(d for d in folder.iterdir() if d.is_dir() and any(d.glob("*.pt"))) if folder.is_dir() else []
-    if only is not None:
-        directories = [d for d in directories if d.name in only]
-    if not directories:
-        raise FileNotFoundError(f"{folder} holds no <architecture>/<group>.pt policy files (architectures: {only or 'any'})")
-    policies = {}
-    for directory in directories:
-        for path in sorted(directory.glob("*.pt")):
-            policy = load_group_policy(path, task_overrides=task_overrides, scratch=scratch)
-            policies[directory.name, policy.group] = policy
-    tasks = {policy.task_name for policy in policies.values()}
-    if len(tasks) != 1:
-        raise ValueError(f"policies under {folder} come from different tasks: {sorted(tasks)}")
+    """Every ``<architecture>/<group>.pt`` under ``folder`` (``only`` these architectures;
+    checked against its place by ``evaluation.load_policy_folder``), on the task with
+    ``task_overrides``; GNNs read their edges from flags."""
+    policies = evaluation.load_policy_folder(folder, only, task_overrides=task_overrides, scratch=scratch)
     first = next(iter(policies.values()))
     groups = list(first.experiment.group_map)
-    architectures = [d.name for d in directories]
+    architectures = list(dict.fromkeys(architecture for architecture, _ in policies))
     for architecture in architectures:
         missing = [g for g in groups if (architecture, g) not in policies]
         if missing:
@@ -267,9 +261,9 @@ def run(
     team_rows += beyond_training_rows(policies, scratch, protocol, episodes, seed, team_sizes, base_overrides)
 
     link_table, team_table = pd.DataFrame(link_rows), pd.DataFrame(team_rows)
-    out.mkdir(parents=True, exist_ok=True)
-    link_table.to_csv(out / "link_failures.csv", index=False)
-    team_table.to_csv(out / "team_changes.csv", index=False)
+    for table, name in ((link_table, "link_failures.csv"), (team_table, "team_changes.csv")):
+        with atomic_path(out / name) as partial:
+            table.to_csv(partial, index=False)
     summary = dict(
         command=command,
         policies=str(policies),
@@ -289,7 +283,7 @@ def run(
         seconds=time.perf_counter() - started,
         versions=package_versions(),
     )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     plot(link_table, team_table, evaluator.metric_name, out / "robustness.png")
     return link_table, team_table, summary
 
@@ -364,24 +358,36 @@ def plot(link_table: pd.DataFrame, team_table: pd.DataFrame, metric_name: str, p
         ax.set(ylabel=f"{metric_name} per episode", title=f"team changes: {title}")
         ax.legend(fontsize=8)
     figure.suptitle(f"robustness, {CONFIDENCE:.0%} t intervals over episodes")
-    figure.savefig(path, dpi=120)
+    with atomic_path(path) as partial:
+        figure.savefig(partial, dpi=120)
+
+
+def default_out(policies: Path, quick: bool) -> Path:
+    return RESULTS / policies.name / ("quick" if quick else "")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policies", type=Path, required=True, help="folder of <architecture>/<group>.pt")
-    parser.add_argument("--episodes", type=int, default=None, help="episodes per setting (default 100; --quick 8)")
+    parser.add_argument(
+        "--episodes", type=int_at_least(2), default=None,
+        help="episodes per setting, at least 2 for a confidence interval (default 100; --quick 8)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fixed-opponents", default="attention_gain",
                         help="architecture of the teams the varied team plays against (Simple Tag: the evaders)")
     parser.add_argument("--quick", action="store_true", help=f"p in {{0, 0.5}}, one team change per team, 8 episodes of {QUICK_MAX_STEPS} steps")
-    parser.add_argument("--out", type=Path, default=None, help="default results/robustness/<policies folder name>")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"default {RESULTS}/<policies folder name>, with --quick its quick/ subfolder")
+    parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run in --out")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     episodes = args.episodes if args.episodes is not None else (8 if args.quick else 100)
-    if episodes < 2:
-        raise SystemExit(f"--episodes must be >= 2 for a confidence interval, got {episodes}")
-    out = args.out or Path("results/robustness") / args.policies.name
+    out = args.out or default_out(args.policies, args.quick)
+    try:
+        claim_output_dir(out, args.overwrite, OUTPUT_FILES)
+    except OutputExistsError as error:
+        parser.error(str(error))
     command = " ".join(["python -m benchmarl_gaingain.experiments.robustness", *argv])
     link_table, team_table, summary = run(args.policies, out, episodes, args.seed, args.fixed_opponents, args.quick, command)
     columns = ["architecture", "role", "mean", "ci_low", "ci_high"]

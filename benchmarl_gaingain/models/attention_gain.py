@@ -137,10 +137,15 @@ class AttentionStack(nn.Module):
     def forward(self, x: Tensor, neighbours: Tensor) -> Tensor:
         """Gains [*batch, n_agents, n_tokens, out], zero at non-neighbours (rows that nothing
         reads). With one parameter set, only the neighbours' rows are computed (NeighbourRows);
-        per-agent parameter sets, and graphs traced for export (whose shapes must not depend on
-        the data), compute every token."""
-        tracing = torch.jit.is_tracing() or torch.compiler.is_compiling()
-        if not self.shared or tracing:
+        per-agent parameter sets compute every token, and so do calls whose shapes must not
+        depend on the data: graphs traced for export, and torch.func transforms (torchrl's
+        losses vmap critics over parameter sets)."""
+        fixed_shapes = (
+            torch.jit.is_tracing()
+            or torch.compiler.is_compiling()
+            or torch._C._functorch.is_functorch_wrapped_tensor(x)
+        )
+        if not self.shared or fixed_shapes:
             for layer in self.layers:
                 x = layer(x, neighbours)
             return x

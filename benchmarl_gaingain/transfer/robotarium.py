@@ -2,17 +2,19 @@
 simulator (``rps``, PyPI ``robotarium-python-simulator``), and the Robotarium submission.
 
     python -m benchmarl_gaingain.transfer.robotarium --policies policies/mappo/attention_gain \
-        [--episodes N] [--quick]
+        [--episodes N] [--quick] [--out results/robotarium] [--overwrite]
     python -m benchmarl_gaingain.transfer.robotarium --policies policies/mappo/attention_gain \
-        --export robotarium_submission
+        --export robotarium_submission [--overwrite]
 
-The first writes to ``results/robotarium/``: ``snapshots.png`` (4 times of episode 0),
+The first writes to ``results/robotarium/`` (``--quick``: ``results/robotarium/quick/``, so
+that a smoke run never replaces the full results): ``snapshots.png`` (4 times of episode 0),
 ``episode0.gif``, ``episodes.csv`` (per episode: catches in VMAS and in rps, minimum
 inter-robot distance, barrier interventions, ...) and ``summary.json`` (command, seed,
 versions, the mapping). The second writes a folder that runs on the Robotarium with numpy and
 rps only: ``main.py``, ``numpy_policy.py`` (this package's forward pass and control loop),
 ``pursuer.npz``, ``evader.npz`` (weights) and ``game.json`` (mapping, obstacles and initial
-conditions of episode 0).
+conditions of episode 0). Both replace the files of an earlier run only with ``--overwrite``.
+Both need the optional simulator: ``pip install -e ".[robotarium]"``.
 
 The mapping, training frame (VMAS: [-1, 1]^2 m, steps of dt = 0.1 s) -> Robotarium:
 
@@ -60,8 +62,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import itertools
-import json
 import math
 import shutil
 import sys
@@ -77,6 +79,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from benchmarl_gaingain.evaluation import play, role_groups
 from benchmarl_gaingain.models.tokens import EntityLayout
+from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.policy_io import attention_gain_actor, load_group_policy, LoadedPolicy
 from benchmarl_gaingain.stats import cumulative_catches
 from benchmarl_gaingain.transfer import numpy_policy
@@ -95,6 +98,11 @@ TASK = "gaingain/simple_tag_3v3"
 TEAMS = ("pursuer", "evader")
 RESULTS = Path("results/robotarium")
 TEMPLATE = Path(__file__).resolve().parent / "submission_template"
+RESULT_FILES = ("episodes.csv", "snapshots.png", "episode0.gif", "summary.json")
+SUBMISSION_FILES = ("main.py", "numpy_policy.py", "pursuer.npz", "evader.npz", GAME_FILE)
+# rps and the QP solver its barrier certificates use are an optional dependency (extra "robotarium").
+SIMULATOR_MODULES = ("rps.robotarium", "cvxopt")
+SIMULATOR_INSTALL = 'pip install -e ".[robotarium]" (or: pip install robotarium-python-simulator cvxopt)'
 
 # rps's own defaults, written out because game.json passes them to the submission.
 BARRIER = {"barrier_gain": 100, "safety_radius": 0.17, "magnitude_limit": 0.2}
@@ -370,7 +378,8 @@ def snapshot_figure(game: dict, trace: Trace, path: Path) -> None:
         _draw(ax, game, trace, round(fraction * last))
     fig.suptitle("rps simulator: pursuers (red) vs evaders (green), obstacles (black), trails", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as partial:
+        fig.savefig(partial, dpi=120)
     plt.close(fig)
 
 
@@ -384,11 +393,23 @@ def animation(game: dict, trace: Trace, path: Path) -> None:
     frames = range(0, len(trace.command_change) + 1, game["steps_per_action"])  # one frame per policy step
     fig, ax = plt.subplots(figsize=(4.8, 3.2))
     movie = FuncAnimation(fig, lambda i: _draw(ax, game, trace, i), frames=frames)
-    movie.save(path, writer=PillowWriter(fps=10), dpi=80)
+    with atomic_path(path) as partial:
+        movie.save(partial, writer=PillowWriter(fps=10), dpi=80)
     plt.close(fig)
 
 
 # ---------------------------------------------------------------------------- commands
+def require_simulator() -> None:
+    """Raises ModuleNotFoundError with the install command when rps or cvxopt is missing."""
+    for module in SIMULATOR_MODULES:
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as missing:
+            raise ModuleNotFoundError(
+                f"the Robotarium simulator is not installed ({missing}); install it with {SIMULATOR_INSTALL}"
+            ) from missing
+
+
 def _versions() -> dict:
     found = package_versions()
     for name in ("robotarium-python-simulator", "cvxopt", "matplotlib", "pillow"):
@@ -438,8 +459,8 @@ def run(
         if episode == 0:
             first = episode_setup, trace
     table = pd.DataFrame(rows)
-    out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / "episodes.csv", index=False)
+    with atomic_path(out / "episodes.csv") as partial:
+        table.to_csv(partial, index=False)
     snapshot_figure(*first, out / "snapshots.png")
     animation(*first, out / "episode0.gif")
     summary = {
@@ -456,7 +477,7 @@ def run(
         "means": table.drop(columns="episode").mean().to_dict(),
         "versions": _versions(),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     return table
 
 
@@ -466,14 +487,19 @@ def export_submission(policies_dir: Path, out: Path, seed: int = 0) -> Path:
     loaded = load_team_policies(Path(policies_dir))
     game, starts = game_config(loaded, 1, seed, loaded["pursuer"].task_config["max_steps"])
     episode, _ = episode_game(game, *starts[0], np.random.default_rng(seed))
-    out.mkdir(parents=True, exist_ok=True)
     for team, policy in loaded.items():
-        np.savez(out / f"{team}.npz", **policy_arrays(policy.policy, str(policy.source)))
+        with atomic_path(out / f"{team}.npz") as partial:
+            np.savez(partial, **policy_arrays(policy.policy, str(policy.source)))
     episode["source"] = {team: {"file": str(p.source), "frames": p.frames} for team, p in loaded.items()}
-    (out / GAME_FILE).write_text(json.dumps(episode, indent=2))
-    shutil.copyfile(numpy_policy.__file__, out / "numpy_policy.py")
-    shutil.copyfile(TEMPLATE / "main.py", out / "main.py")
+    write_json(out / GAME_FILE, episode)
+    for source, name in ((Path(numpy_policy.__file__), "numpy_policy.py"), (TEMPLATE / "main.py", "main.py")):
+        with atomic_path(out / name) as partial:
+            shutil.copyfile(source, partial)
     return out
+
+
+def default_out(quick: bool) -> Path:
+    return RESULTS / ("quick" if quick else "")
 
 
 def main(argv=None) -> None:
@@ -482,26 +508,34 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--policies", type=Path, required=True, help="folder with pursuer.pt and evader.pt")
     parser.add_argument(
-        "--episodes", type=int, default=None, help=f"episodes (default 10; {QUICK_EPISODES} with --quick)"
+        "--episodes", type=int_at_least(1), default=None, help=f"episodes (default 10; {QUICK_EPISODES} with --quick)"
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--quick", action="store_true", help=f"{QUICK_STEPS} policy steps per episode instead of the task's"
+        "--quick", action="store_true",
+        help=f"{QUICK_STEPS} policy steps per episode instead of the task's, into {default_out(quick=True)}",
     )
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--out", type=Path, help=f"default {default_out(quick=False)} ({default_out(quick=True)} with --quick)")
     parser.add_argument(
         "--export", type=Path, default=None, help="write a Robotarium submission folder here (no evaluation)"
     )
+    parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run")
     args = parser.parse_args(argv)
+    out = args.export or args.out or default_out(args.quick)
+    try:
+        require_simulator()
+        claim_output_dir(out, args.overwrite, SUBMISSION_FILES if args.export else RESULT_FILES)
+    except (ModuleNotFoundError, OutputExistsError) as error:
+        parser.error(str(error))
     if args.export is not None:
-        print(f"wrote {export_submission(args.policies, args.export, args.seed)}")
+        print(f"wrote {export_submission(args.policies, out, args.seed)}")
         return
-    episodes = args.episodes or (QUICK_EPISODES if args.quick else 10)
+    episodes = args.episodes if args.episodes is not None else (QUICK_EPISODES if args.quick else 10)
     arguments = argv if argv is not None else sys.argv[1:]
     command = " ".join(["python -m", __spec__.name if __spec__ else __name__, *arguments])
-    table = run(args.policies, episodes, args.seed, QUICK_STEPS if args.quick else None, args.out, command)
+    table = run(args.policies, episodes, args.seed, QUICK_STEPS if args.quick else None, out, command)
     print(table.to_string(index=False))
-    print(f"wrote {args.out}/episodes.csv, summary.json, snapshots.png, episode0.gif")
+    print(f"wrote {out}/{', '.join(RESULT_FILES)}")
 
 
 if __name__ == "__main__":
