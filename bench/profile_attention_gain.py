@@ -1,7 +1,7 @@
 """Where one MAPPO minibatch step of the attention gain actor goes, against the MLP actor and the
 FLOP floor of this core.
 
-    OMP_NUM_THREADS=1 python bench/profile_attention_gain.py [--minibatch 400] [--steps 30]
+    OMP_NUM_THREADS=1 python bench/profile_attention_gain.py [--minibatch 400] [--steps 30] [--threads 1]
 
 One step is what MAPPO does per minibatch for the actor: the forward pass on a minibatch of
 frames of gaingain/simple_tag_3v3's pursuer group (3 agents, real observations from the task's
@@ -14,8 +14,8 @@ own spec), a backward pass of a scalar loss of the actions, and an Adam step. Th
 - the same step for BenchMARL's MLP [256, 256, 256] actor;
 - the fraction of tokens that are neighbours (only their rows are computed, NeighbourRows).
 
-It writes results/bench/profile_attention_gain.json and .csv (command, versions, numbers); an
-existing file is kept unless --overwrite.
+It writes results/bench/profile_attention_gain_<threads>threads.json and .csv (command,
+versions, numbers); an existing file is kept unless --overwrite.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import gain_feedback, masked_neighbours
-from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, write_json
+from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, write_json
 from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Task
 from benchmarl_gaingain.versions import package_versions
 
@@ -134,6 +134,8 @@ def step_flops(step: Callable[[], None]) -> int:
 
 
 def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
+    """The rate of one large matrix product on the same threads: what a step of that many FLOPs
+    could reach at best."""
     a, b = torch.randn(size, size), torch.randn(size, size)
     seconds = ms_per_call(lambda: a @ b, repeats) / 1e3
     return 2 * size**3 / seconds / 1e9
@@ -143,10 +145,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minibatch", type=int, default=400, help="frames per minibatch (MAPPO default: 6000 / 15)")
     parser.add_argument("--steps", type=int, default=30, help="timed steps per measurement")
+    parser.add_argument("--threads", type=int_at_least(1), default=1, help="torch threads")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier profile in results/bench/")
     args = parser.parse_args()
-    claim_output_dir(OUT, args.overwrite, ["profile_attention_gain.json", "profile_attention_gain.csv"])
-    torch.set_num_threads(1)
+    name = f"profile_attention_gain_{args.threads}threads"
+    claim_output_dir(OUT, args.overwrite, [f"{name}.json", f"{name}.csv"])
+    torch.set_num_threads(args.threads)
 
     specs = group_specs()
     batch = minibatch(specs, args.minibatch)
@@ -176,10 +180,10 @@ def main() -> None:
     table = pd.DataFrame(rows).rename(columns={"ms": "value (ms unless named)"})
     print(table.to_string(index=False))
 
-    with atomic_path(OUT / "profile_attention_gain.csv") as temporary:
+    with atomic_path(OUT / f"{name}.csv") as temporary:
         table.to_csv(temporary, index=False)
     write_json(
-        OUT / "profile_attention_gain.json",
+        OUT / f"{name}.json",
         {
             "command": " ".join(["python", *sys.argv]),
             "minibatch_frames": args.minibatch,

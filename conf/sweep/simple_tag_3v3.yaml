@@ -8,6 +8,12 @@
 #
 # The paper trains 3e6 frames per run (the default here); pass experiment.max_n_frames=... for
 # a smaller budget, and experiment.restore_file=<checkpoint> to resume a run.
+#
+# Deviation from BenchMARL's defaults: each 6000-frame batch is collected as 60 environments x
+# 100 steps instead of 10 x 600. An episode lasts 100 steps, so both are 60 whole episodes of the
+# same policy (the same data distribution) and only the number of VMAS calls drops, 6x
+# (bench/collection_shape.py, results/bench/). Run with both cores (do not export
+# OMP_NUM_THREADS=1): training is faster with 2 threads (bench/train_throughput.py).
 defaults:
   - override /task: gaingain/simple_tag_3v3
 
@@ -28,3 +34,5 @@ experiment:
   evaluation_interval: 60_000
   render: false
   loggers: [csv]
+  on_policy_n_envs_per_worker: 60
+  off_policy_n_envs_per_worker: 60
