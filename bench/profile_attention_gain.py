@@ -159,18 +159,18 @@ def main() -> None:
     floor = matmul_gflops()
 
     rows = []
-    for name, model in (("attention_gain", ours), ("mlp", mlp)):
+    for model_name, model in (("attention_gain", ours), ("mlp", mlp)):
         step = step_function(model, batch)
         with torch.no_grad():
             forward_ms = ms_per_call(lambda: model(batch.clone(False)), args.steps)
         step_ms = ms_per_call(step, args.steps)
         flops = step_flops(step)
-        rows.append({"model": name, "stage": "forward (no grad)", "ms": forward_ms})
-        rows.append({"model": name, "stage": "whole step (forward, backward, Adam)", "ms": step_ms})
-        rows.append({"model": name, "stage": "GFLOP per step", "ms": flops / 1e9})
-        rows.append({"model": name, "stage": "achieved GFLOP/s", "ms": flops / step_ms / 1e6})
-        rows.append({"model": name, "stage": "FLOP floor at the matmul rate (ms)", "ms": flops / floor / 1e6})
-        rows.append({"model": name, "stage": "parameters", "ms": sum(p.numel() for p in model.parameters())})
+        rows.append({"model": model_name, "stage": "forward (no grad)", "ms": forward_ms})
+        rows.append({"model": model_name, "stage": "whole step (forward, backward, Adam)", "ms": step_ms})
+        rows.append({"model": model_name, "stage": "GFLOP per step", "ms": flops / 1e9})
+        rows.append({"model": model_name, "stage": "achieved GFLOP/s", "ms": flops / step_ms / 1e6})
+        rows.append({"model": model_name, "stage": "FLOP floor at the matmul rate (ms)", "ms": flops / floor / 1e6})
+        rows.append({"model": model_name, "stage": "parameters", "ms": sum(p.numel() for p in model.parameters())})
     inputs = ours._read_inputs(batch)
     neighbours = masked_neighbours(ours._neighbour_tokens(inputs), ours.comm_radius)[2]
     rows.append({"model": "attention_gain", "stage": "neighbour tokens (fraction)", "ms": neighbours.float().mean().item()})
