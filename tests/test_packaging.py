@@ -88,3 +88,15 @@ def test_import_registers_models_and_tasks():
         cwd=REPO.parent, capture_output=True, text=True,
     )
     assert result.stdout.split() == ["AttentionGainConfig", "RadiusGnnConfig", "True"], result.stderr[-3000:]
+
+
+def test_the_installed_package_composes_from_another_folder(tmp_path):
+    """As installed for these tests (editable in CI), hydra finds our plugin from any folder."""
+    script = (
+        "from hydra import compose, initialize_config_module\n"
+        "with initialize_config_module(config_module='benchmarl.conf', version_base=None):\n"
+        "    cfg = compose('config', overrides=['model=attention_gain', 'task=vmas/simple_tag'])\n"
+        "print(cfg.model.name, list(cfg.experiment.loggers))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True)
+    assert result.stdout.split() == ["attention_gain", "['csv']"], result.stderr[-3000:]
