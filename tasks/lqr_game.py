@@ -3,7 +3,7 @@ as a VMAS scenario.
 
 N teams of one agent; agent i has state x_i and action u_i (scalars by default) and
 
-    x(k + 1) = x(k) + B u(k) + w(k),   w ~ U[-1e-3, 1e-3],   x(0) ~ U[-0.1, 0.1],
+    x(k + 1) = x(k) + B u(k) + w(k),   w ~ U[-1e-3, 1e-3],   x(0) ~ U[-a, a] (a = 0.1 in the paper),
 
 for k = 0, ..., K - 1 (B block diagonal with the agents' b_i). One *instance* (b, M(k), R(k),
 W(k)) comes from ``LqrInstance.random(seed=instance_seed)`` through :func:`game_instance`, which
@@ -13,26 +13,32 @@ VMAS needs physical agents, so the agents here are immovable, non-colliding bodi
 carry actions: the game state lives in float64 tensors of this scenario and advances once per
 env step in ``pre_step``; the bodies' positions mean nothing.
 
-Cost and reward. The team cost of step k is c(k) = x(k)^T M(k) x(k) + u(k)^T R(k) u(k), plus
-x(K)^T M(K) x(K) on the last step, with the instance's sparse costs M(k) (.) W(k), R(k) (.) W(k)
-(masked by the *known* graph, whatever ``graph`` says). Every agent gets reward -c(k) / N: the
-rewards sum to -c(k) and each agent's return is the team's, so the game stays the cooperative
-one the LQR and zeroth-order baselines minimise. (An x_i (M x)_i split would also sum to -c(k),
-but then agent i would count the cross terms M_ij x_i x_j once instead of twice, and the
-agents' equilibrium would not be the team optimum.) ``info["stage_cost"]`` is c(k) per env.
+Communication graph G(k) (who agent i observes at step k), ``graph``:
 
-Communication graph (who agent i observes at step k), ``graph``:
-
-- ``known``: the instance's random sparse W(k), the graph the cost is masked by;
+- ``known``: the instance's random sparse W(k);
 - ``proximity``: (i, j) linked iff |x_i(k) - x_j(k)| < ``proximity_radius`` (0.2 in the paper).
-  Only the observations change: the cost keeps the known W(k) mask, so that both variants play
-  the game the baselines solve. Masking the cost by the proximity graph instead would make it
-  state-dependent (no longer the instance's quadratic game, so the LQR optimum would not bound
-  it) and could make R(k) indefinite, letting agents lower the cost with large actions.
+
+Cost and reward. As in the paper, the cost is masked by the adjacency of the graph the agents
+communicate over: c(k) = x(k)^T (M(k) (.) W(k)) x(k) + u(k)^T (R(k) (.) W(k)) u(k), plus
+x(K)^T (M(K) (.) W(K)) x(K) on the last step, where W(k) is the known graph's or the proximity
+graph of x(k). Masking can make a matrix indefinite, which would let agents lower the cost with
+large actions, so where the smallest eigenvalue falls below the instance's lowest eigenvalue
+(0.2) the diagonal is shifted back up to it, as ``LqrInstance.random`` does for the known graph.
+With the proximity graph the cost depends on the state through W, so it is no longer the
+instance's quadratic game and the LQR optimum does not bound it; its reference is the best
+linear gain masked by the same graph (``experiments/lqr_model_based.py``).
+
+Every agent gets reward -reward_scale * c(k) / N: the rewards sum to -reward_scale * c(k) and
+each agent's return is the team's, so the game stays the cooperative one the baselines
+minimise. (An x_i (M x)_i split would also sum to -c(k), but then agent i would count the cross
+terms M_ij x_i x_j once instead of twice, and the agents' equilibrium would not be the team
+optimum.) ``reward_scale`` only rescales the learning signal (costs are of order 1e-3 per
+step); ``info["stage_cost"]`` is the unscaled c(k) per env.
 
 Observation of agent i (a dict, so BenchMARL's ``attention_gain`` picks its structured layout):
 ``own_state`` [X], ``neighbour_states`` [N - 1, X] (the other agents in index order, zero where
-not neighbours) and ``neighbour_mask`` [N - 1] (1.0 for neighbours).
+not neighbours) and ``neighbour_mask`` [N - 1] (1.0 for neighbours); with ``observe_time`` also
+``own_features`` [1] = k / K, which the gains may depend on but which no gain multiplies.
 
 Actions: continuous, clamped by VMAS to [-u_range, u_range]. The default u_range = 10 is far
 above the actions this game needs (|u| well below 1 for |x| <= 0.1 and b_i <= 1), so the clamp
@@ -50,6 +56,7 @@ from vmas.simulator.scenario import BaseScenario
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
 
 GRAPHS = ("known", "proximity")
+EIGENVALUE_FLOOR = 0.2  # the lowest eigenvalue of LqrInstance.random's cost matrices
 
 
 def game_instance(
@@ -58,15 +65,89 @@ def game_instance(
     instance_seed: int = 0,
     agent_state_dim: int = 1,
     agent_action_dim: int = 1,
+    initial_state_bound: float = 0.1,
+    sparse_cost: bool = True,
 ) -> LqrInstance:
-    """The instance that the scenario with these options plays."""
+    """The instance that the scenario with these options plays. ``sparse_cost=False`` gives the
+    same b, W(k) and unmasked M(k), R(k) (the masks are applied after all draws)."""
     return LqrInstance.random(
         n_agents=n_agents,
         horizon=horizon,
         seed=instance_seed,
         agent_state_dim=agent_state_dim,
         agent_action_dim=agent_action_dim,
+        initial_state_bound=initial_state_bound,
+        eigenvalue_range=(EIGENVALUE_FLOOR, 1.0),
+        sparse_cost=sparse_cost,
     )
+
+
+def proximity_graph(states: Tensor, radius: float) -> Tensor:
+    """(i, j) linked iff |x_i - x_j| < radius: states [*batch, N, X] -> [*batch, N, N] bool."""
+    return torch.cdist(states, states) < radius
+
+
+def graph_masked(matrices: Tensor, graph: Tensor, block: int) -> Tensor:
+    """M (.) kron(W, ones(block, block)) per batch entry, the diagonal shifted up where the
+    smallest eigenvalue fell below ``EIGENVALUE_FLOOR`` (see the module docstring).
+    matrices [*batch, N block, N block], graph [*batch, N, N] bool."""
+    mask = graph.repeat_interleave(block, dim=-1).repeat_interleave(block, dim=-2)
+    masked = matrices * mask
+    shift = (EIGENVALUE_FLOOR - torch.linalg.eigvalsh(masked)[..., 0]).clamp(min=0)
+    return masked + shift[..., None, None] * torch.eye(masked.shape[-1], dtype=masked.dtype, device=masked.device)
+
+
+class GameModel:
+    """The game's dynamics, communication graph and cost in float64 torch, differentiable in the
+    states and actions: what the scenario steps, and what the model-based references
+    (``experiments/lqr_model_based.py``) backpropagate through. States [batch, N X], actions
+    [batch, N U], steps k [batch] (long)."""
+
+    def __init__(
+        self, graph: str, proximity_radius: float, device: torch.device | str = "cpu", horizon: int = 30,
+        **instance_options,
+    ):
+        """``instance_options`` are :func:`game_instance`'s other arguments."""
+        if graph not in GRAPHS:
+            raise ValueError(f"lqr_game graph={graph!r}: expected one of {GRAPHS}")
+        self.instance = instance = game_instance(horizon, **instance_options)
+        self.graph, self.proximity_radius = graph, proximity_radius
+
+        def game_tensor(array) -> Tensor:
+            return torch.tensor(array, dtype=torch.float64, device=device)
+
+        # With the proximity graph the cost is masked anew at every step, so keep the raw matrices
+        # (the same draws: LqrInstance.random masks after drawing everything).
+        cost_instance = instance if graph == "known" else game_instance(horizon, **instance_options, sparse_cost=False)
+        self.input_matrix = game_tensor(instance.input_matrix)  # [N X, N U]
+        self.state_cost = game_tensor(cost_instance.state_cost)  # [K + 1, N X, N X]
+        self.input_cost = game_tensor(cost_instance.input_cost)  # [K, N U, N U]
+        self.adjacency = game_tensor(instance.adjacency).bool()  # [K + 1, N, N]
+
+    def communication_graph(self, states: Tensor, step: Tensor) -> Tensor:
+        """Adjacency at step k, [batch, N, N] bool."""
+        if self.graph == "known":
+            return self.adjacency[step]
+        return proximity_graph(states.view(states.shape[0], self.instance.n_agents, -1), self.proximity_radius)
+
+    def _cost_matrix(self, matrices: Tensor, block: int, states: Tensor, step: Tensor) -> Tensor:
+        if self.graph == "known":
+            return matrices[step]  # masked once by the instance
+        return graph_masked(matrices[step], self.communication_graph(states, step), block)
+
+    def stage_cost(self, states: Tensor, actions: Tensor, step: Tensor) -> Tensor:
+        """x^T (M(k) (.) W(k)) x + u^T (R(k) (.) W(k)) u, [batch]."""
+        state_weight = self._cost_matrix(self.state_cost, self.instance.agent_state_dim, states, step)
+        input_weight = self._cost_matrix(self.input_cost, self.instance.agent_action_dim, states, step)
+        return _quadratic(states, state_weight) + _quadratic(actions, input_weight)
+
+    def terminal_cost(self, states: Tensor) -> Tensor:
+        """x(K)^T (M(K) (.) W(K)) x(K), [batch]."""
+        last = torch.full(states.shape[:1], self.instance.horizon, dtype=torch.long, device=states.device)
+        return _quadratic(states, self._cost_matrix(self.state_cost, self.instance.agent_state_dim, states, last))
+
+    def next_state(self, states: Tensor, actions: Tensor, noise: Tensor) -> Tensor:
+        return states + actions @ self.input_matrix.T + noise
 
 
 class LqrGameScenario(BaseScenario):
@@ -81,25 +162,27 @@ class LqrGameScenario(BaseScenario):
         agent_action_dim: int = 1,
         graph: str = "known",
         proximity_radius: float = 0.2,
+        initial_state_bound: float = 0.1,
+        observe_time: bool = False,
+        reward_scale: float = 1.0,
         u_range: float = 10.0,
     ) -> World:
-        if graph not in GRAPHS:
-            raise ValueError(f"lqr_game graph={graph!r}: expected one of {GRAPHS}")
-        if not proximity_radius > 0:
-            raise ValueError(f"lqr_game proximity_radius={proximity_radius!r}: expected a distance > 0")
-        if not u_range > 0:
-            raise ValueError(f"lqr_game u_range={u_range!r}: expected a bound > 0")
-        self.instance = game_instance(horizon, n_agents, instance_seed, agent_state_dim, agent_action_dim)
-        self.graph = graph
-        self.proximity_radius = proximity_radius
-
-        def game_tensor(array) -> Tensor:
-            return torch.tensor(array, dtype=torch.float64, device=device)
-
-        self.input_matrix = game_tensor(self.instance.input_matrix)  # [N X, N U]
-        self.state_cost = game_tensor(self.instance.state_cost)  # [K + 1, N X, N X]
-        self.input_cost = game_tensor(self.instance.input_cost)  # [K, N U, N U]
-        self.adjacency = game_tensor(self.instance.adjacency).bool()  # [K + 1, N, N]
+        for name, value in (
+            ("proximity_radius", proximity_radius), ("initial_state_bound", initial_state_bound),
+            ("reward_scale", reward_scale), ("u_range", u_range),
+        ):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise ValueError(f"lqr_game {name}={value!r}: expected a number > 0")
+        if not isinstance(observe_time, bool):
+            raise ValueError(f"lqr_game observe_time={observe_time!r}: expected true or false")
+        self.game = GameModel(
+            graph, proximity_radius, device, horizon, n_agents=n_agents, instance_seed=instance_seed,
+            agent_state_dim=agent_state_dim, agent_action_dim=agent_action_dim,
+            initial_state_bound=initial_state_bound,
+        )
+        self.instance = self.game.instance
+        self.observe_time = observe_time
+        self.reward_scale = reward_scale
         # others[i] lists the agents other than i, in index order: the neighbour slots of agent i.
         everyone = torch.arange(n_agents, device=device)
         self.others = everyone.expand(n_agents, -1)[everyone[:, None] != everyone].view(n_agents, -1)
@@ -138,32 +221,31 @@ class LqrGameScenario(BaseScenario):
 
     def pre_step(self):
         action = torch.cat([agent.action.u for agent in self.world.agents], dim=-1).to(torch.float64)
-        x, k = self.state, self.time
-        cost = _quadratic(x, self.state_cost[k]) + _quadratic(action, self.input_cost[k])
-        self.state = x + action @ self.input_matrix.T + self._uniform(x.shape, self.instance.noise_bound)
-        self.time = k + 1
-        horizon = self.instance.horizon
-        terminal = _quadratic(self.state, self.state_cost[self.time.clamp(max=horizon)])
-        self.stage_cost = cost + torch.where(self.time == horizon, terminal, 0.0)
+        cost = self.game.stage_cost(self.state, action, self.time)
+        noise = self._uniform(self.state.shape, self.instance.noise_bound)
+        self.state = self.game.next_state(self.state, action, noise)
+        self.time = self.time + 1
+        last = self.time == self.instance.horizon
+        self.stage_cost = cost + torch.where(last, self.game.terminal_cost(self.state), 0.0)
         self._observations = None
 
     def _communication_graph(self) -> Tensor:
-        """Adjacency of the communication graph at the current step, [batch, N, N] bool."""
-        if self.graph == "known":
-            return self.adjacency[self.time]
-        states = self.state.view(self.state.shape[0], self.instance.n_agents, -1)
-        return torch.cdist(states, states) < self.proximity_radius
+        return self.game.communication_graph(self.state, self.time)
 
     def _observe(self) -> dict:
         n_agents = self.instance.n_agents
         states = self.state.view(-1, n_agents, self.instance.agent_state_dim)  # [batch, N, X]
         linked = self._communication_graph()[:, torch.arange(n_agents, device=states.device)[:, None], self.others]
         neighbour_states = torch.where(linked.unsqueeze(-1), states[:, self.others], 0.0)
-        return {
+        observations = {
             "own_state": states.float(),  # [batch, N, X]
             "neighbour_states": neighbour_states.float(),  # [batch, N, N - 1, X]
             "neighbour_mask": linked.float(),  # [batch, N, N - 1]
         }
+        if self.observe_time:
+            time_fraction = (self.time / self.instance.horizon).float()
+            observations["own_features"] = time_fraction[:, None, None].expand(-1, n_agents, 1)
+        return observations
 
     def observation(self, agent: Agent) -> dict:
         # Built once per step for every agent, then sliced: VMAS asks agent by agent.
@@ -173,7 +255,7 @@ class LqrGameScenario(BaseScenario):
         return {key: value[:, i] for key, value in self._observations.items()}
 
     def reward(self, agent: Agent) -> Tensor:
-        return (-self.stage_cost / self.instance.n_agents).float()
+        return (-self.reward_scale * self.stage_cost / self.instance.n_agents).float()
 
     def done(self) -> Tensor:
         return self.time >= self.instance.horizon

@@ -114,6 +114,34 @@ def test_structured_layout_masked_slot_is_invisible():
     assert not torch.equal(run(torch.where(mask.unsqueeze(-1), neigh * 1.1, neigh)), before)
 
 
+def test_own_features_shape_the_gains_but_are_multiplied_by_none():
+    # observe_time: k / K enters the attention of the agent's own token; the action stays the
+    # sum of gains times states, so zero states give zero action whatever the feature.
+    torch.manual_seed(5)
+    model = make_model(
+        group_spec("agents", 3, own_state=(1,), neighbour_states=(2, 1), neighbour_mask=(2,), own_features=(1,)),
+        group_spec("agents", 3, param=(1,)),
+        Composite({"agents": Composite({"action": Unbounded(shape=(3, 1))}, shape=(3,))}),
+        group="agents",
+        n_agents=3,
+        zero_init_gains=False,
+    )
+    assert model.layout.name == "structured" and model.state_dim == 1
+
+    def run(own, time):
+        td = TensorDict(
+            {("agents", "own_state"): own, ("agents", "neighbour_states"): torch.zeros(8, 3, 2, 1),
+             ("agents", "neighbour_mask"): torch.zeros(8, 3, 2), ("agents", "own_features"): time},
+            batch_size=(8,),
+        )
+        return model(td).get(model.out_key)
+
+    own = torch.randn(8, 3, 1)
+    early, late = run(own, torch.zeros(8, 3, 1)), run(own, torch.ones(8, 3, 1))
+    assert not torch.equal(early, late)
+    assert torch.equal(run(torch.zeros(8, 3, 1), torch.ones(8, 3, 1)), torch.zeros(8, 3, 1))
+
+
 def test_isolated_agent_acts_from_its_own_token():
     torch.manual_seed(3)
     model = simple_tag_model(comm_radius=0.0)

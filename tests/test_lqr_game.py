@@ -11,7 +11,8 @@ from benchmarl.environments import task_config_registry
 from torchrl.envs import Compose, TransformedEnv
 
 from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr
-from benchmarl_gaingain.experiments.lqr import LinearFeedback
+from benchmarl_gaingain.experiments.lqr import ModelPolicy
+from benchmarl_gaingain.experiments.lqr_model_based import time_varying_linear_policy
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.plugin import register
 from benchmarl_gaingain.tasks.lqr_game import game_instance
@@ -100,7 +101,7 @@ def test_lqr_gains_played_in_the_env_cost_their_expectation():
     env = make_env(n_envs=4000)
     instance = scenario_of(env).instance
     solution = solve_finite_horizon_lqr(instance)
-    rollout = env.rollout(HORIZON, LinearFeedback(solution.gains, instance.n_agents))
+    rollout = env.rollout(HORIZON, ModelPolicy(time_varying_linear_policy(solution.gains), HORIZON, instance.n_agents))
     costs = rollout["next", "agents", "info", "stage_cost"][..., 0, 0].sum(-1).double()
     standard_error = costs.std() / len(costs) ** 0.5
     assert abs(costs.mean() - solution.expected_cost) < 4 * standard_error
@@ -142,6 +143,50 @@ def test_neighbour_masks_follow_the_proximity_rule():
     assert np.any(seen) and not np.all(seen)  # the actions spread the states: both cases occur
 
 
+def numpy_graph_masked(matrix, graph, floor=0.2):
+    """The proximity cost rule written independently: M (.) W, diagonal shifted up to the floor."""
+    masked = matrix * graph
+    smallest = np.linalg.eigvalsh(masked)[0]
+    return masked + max(floor - smallest, 0.0) * np.eye(len(matrix))
+
+
+def test_proximity_game_masks_its_cost_by_the_proximity_graph_of_the_state():
+    env = make_env(n_envs=16, graph="proximity", initial_state_bound=0.5, reward_scale=10.0)
+    instance = scenario_of(env).instance
+    raw = game_instance(HORIZON, initial_state_bound=0.5, sparse_cost=False)
+    np.testing.assert_array_equal(raw.adjacency, instance.adjacency)  # the same draws, unmasked
+    assert not np.array_equal(raw.state_cost, instance.state_cost)
+    sparse_seen = False
+    for k, (x, u, next_td, scenario) in enumerate(play(env, scale=0.05)):
+        x, u = x.numpy(), u.numpy()
+        cost = np.zeros(len(x))
+        for e in range(len(x)):
+            graph = (np.abs(x[e][:, None] - x[e][None, :]) < 0.2).astype(float)
+            sparse_seen |= not graph.all()
+            cost[e] = x[e] @ numpy_graph_masked(raw.state_cost[k], graph) @ x[e]
+            cost[e] += u[e] @ numpy_graph_masked(raw.input_cost[k], graph) @ u[e]
+            if k == HORIZON - 1:
+                final = scenario.state[e].numpy()
+                final_graph = (np.abs(final[:, None] - final[None, :]) < 0.2).astype(float)
+                cost[e] += final @ numpy_graph_masked(raw.state_cost[HORIZON], final_graph) @ final
+        info = next_td["agents", "info", "stage_cost"][..., 0, 0].double().numpy()
+        np.testing.assert_allclose(info, cost, rtol=1e-5)
+        rewards = next_td["agents", "reward"][..., 0].double().numpy()
+        np.testing.assert_allclose(rewards.sum(-1), -10.0 * cost, rtol=1e-5)
+    assert sparse_seen
+    assert env.reset()["agents", "observation", "own_state"].abs().max() <= 0.5
+
+
+def test_observe_time_gives_each_agent_k_over_K():
+    env = make_env(observe_time=True)
+    assert "own_features" not in make_env(n_envs=2).reset()["agents", "observation"].keys()
+    np.testing.assert_array_equal(env.reset()["agents", "observation", "own_features"].numpy(), 0.0)
+    for k, (_, _, next_td, _) in enumerate(play(env)):
+        features = next_td["agents", "observation", "own_features"]
+        assert features.shape == (N_ENVS, 5, 1)
+        np.testing.assert_allclose(features.numpy(), (k + 1) / HORIZON)
+
+
 def test_the_envs_of_a_batch_play_different_episodes():
     env = make_env(n_envs=8)
     initial = env.reset()["agents", "observation", "own_state"][..., 0]
@@ -157,6 +202,11 @@ def test_bad_options_are_refused_by_name():
         make_env(graph="ring")
     with pytest.raises(TypeError, match="n_agent"):
         make_env(n_agent=5)
+    for option, value in (("initial_state_bound", 0.0), ("reward_scale", -1.0), ("proximity_radius", True)):
+        with pytest.raises(ValueError, match=f"lqr_game {option}={value!r}: expected a number > 0"):
+            make_env(**{option: value})
+    with pytest.raises(ValueError, match="observe_time='yes': expected true or false"):
+        make_env(observe_time="yes")
 
 
 def test_instance_is_the_one_the_experiment_builds():
@@ -193,14 +243,21 @@ def test_quick_experiment_writes_its_three_files(tmp_path):
     out = tmp_path / "lqr"
     subprocess.run(
         [sys.executable, "-m", "benchmarl_gaingain.experiments.lqr", "--quick", "--out", str(out)],
-        check=True, timeout=120, capture_output=True,
+        check=True, timeout=300, capture_output=True,
     )
     curves = (out / "curves.csv").read_text().splitlines()
-    assert curves[0] == "method,iteration,cost,seed,episodes"
+    assert curves[0] == "method,game,iteration,episodes,cost,seed"
     assert {line.split(",")[0] for line in curves[1:]} == {
-        "centralized_lqr", "zeroth_order", "ours_known", "ours_proximity"
+        "centralized_lqr", "zeroth_order", "ours_known", "ours_known_time", "ours_proximity"
     }
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["methods"]["centralized_lqr"]["gap_to_centralized"]["gap"] == 0.0
+    rows = {row["name"]: row for row in summary["table"]}
+    assert rows["centralized_lqr"]["gap_to_centralized"] == 0.0
+    assert rows["ours_known"]["reference"] == "time_invariant_masked"
+    assert rows["ours_proximity"]["reference"] == "proximity_oracle"
+    assert rows["time_invariant_masked"]["exact_cost"] > rows["time_varying_masked"]["exact_cost"]
+    budgets = {rows[name]["training_episodes"] for name in ("zeroth_order", "ours_known", "ours_proximity")}
+    assert budgets == {summary["settings"]["episode_budget"]}
     assert summary["versions"]["benchmarl"]
-    assert (out / "cost_vs_iteration.png").stat().st_size > 0
+    assert (out / "table.csv").read_text().startswith("name,label,kind,game")
+    assert (out / "cost_vs_episodes.png").stat().st_size > 0

@@ -94,7 +94,7 @@ def test_a_run_that_would_replace_policy_files_needs_overwrite(module, arguments
 
 
 COUNTS = {
-    "lqr": (lqr, ["--rl-iterations", "0"], "--rl-iterations", 1, "lqr_task"),
+    "lqr": (lqr, ["--episode-budget", "0"], "--episode-budget", 1, "lqr_task"),
     "robustness": (robustness, ["--policies", "policies/mappo", "--episodes", "1"], "--episodes", 2, "run"),
     "navigation": (navigation, ["compare", "--iterations", "0"], "--iterations", 1, "compare"),
     "perimeter iterations": (perimeter, ["--iterations", "-2"], "--iterations", 1, "run"),

@@ -1,40 +1,58 @@
 """Distributed linear quadratic regulation (paper Section ``subsec:lqr_results``).
 
-    OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out results/lqr] [--overwrite]
+    OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out DIR]
+        [--methods ...] [--proximity-game proximity|proximity_paper] [--overwrite]
 
-On one game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0):
+One game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0), played
+as two games (``GAMES``) that differ in the communication graph W(k), which both masks the cost
+and says whom each agent observes (the paper's rule):
 
-1. centralized LQR: the backward Riccati recursion, full state, no graph constraint;
-2. zeroth-order: Furieri, Zheng and Kamgarpour (L4DC 2020), gains restricted to the known
-   graph, two-point estimator, cost against gradient iterations;
-3. ours, known graph: ``attention_gain`` trained model-free with BenchMARL's MAPPO on the VMAS
-   game (``tasks/lqr_game.py``), observing the instance's W(k);
-4. ours, proximity graph: the same, observing |x_i - x_j| < 0.2 instead.
+- ``known``: the instance's random sparse W(k), x(0) ~ U[-0.1, 0.1] (the paper's setting);
+- ``proximity``: |x_i - x_j| < 0.2 with x(0) ~ U[-1, 1], so that the graph is genuinely sparse
+  (its mean edge density is reported). The paper's literal ``proximity_paper`` keeps x(0) in
+  [-0.1, 0.1], where the proximity graph is complete at nearly every step (density 1.00 under
+  the best linear gain), i.e. it is the complete graph in disguise; ``--proximity-game`` picks it.
 
-LQR and zeroth-order costs on the curves are exact expectations (``LqrInstance.expected_cost``);
-ours are means over evaluation episodes of the VMAS game with deterministic actions. Every
-evaluation of every method plays the same episodes (one seed; the shared VMAS RNG is restored
-afterwards so that training episodes do not repeat), and the final LQR and zeroth-order gains
-play them too, so the summary's gaps compare the four methods on identical episodes.
+Methods (``METHODS``), each judged against the optimum of its own policy class:
 
-MAPPO settings. BenchMARL's defaults (6000 frames per iteration, 45 epochs x 15 minibatches,
-about a minute per iteration here) are sized for long games with many agents. Here one
-iteration collects exactly one 30-step episode in each of ``episodes_per_batch`` vectorised
-envs and runs ``epochs`` passes of ``minibatches`` minibatches over it. Other choices:
+- ``centralized_lqr``: the backward Riccati recursion (full state, no graph);
+- ``zeroth_order``: Furieri, Zheng and Kamgarpour (L4DC 2020), time-varying gains masked by
+  W(k), two-point estimator (two episodes per iteration);
+- ``ours_known``: ``attention_gain`` trained model-free with BenchMARL's MAPPO, time-invariant
+  (the paper's policy); its class is the time-invariant gain masked by W(k);
+- ``ours_known_time``: the same with ``observe_time`` (k / K in its own token), so its gains
+  can vary with time; its class is the time-varying masked gain;
+- ``ours_proximity``: the same on the proximity game; its reference is the best linear gain
+  masked by the proximity graph of the state, by backpropagation through the known model
+  (``lqr_model_based.best_masked_linear_gain``).
 
-- one parameter set per agent (``share_policy_params=False``): each agent is its own team
-  with its own theta_i, as in the paper, and the agents differ (b_i spans [0.02, 0.81] on
-  this instance) while nothing in their observations tells them apart;
-- gamma = 1: the game's cost is an undiscounted sum over a horizon that ends in a true
-  termination;
-- a plain Gaussian around the gain form (no tanh squashing, which would multiply the gains by
-  u_range = 10), with initial exploration scale 0.05 since the game's actions are of order 0.1;
+The reference lines are exact: ``baselines/constrained_lqr.py`` minimises the exact expected
+cost over each class. One evaluation protocol: every method of a game plays the same
+``evaluation_episodes`` episodes of the VMAS game (one seed), with deterministic actions, and
+every number of the table is a mean over them with its standard error; gaps are paired over
+those episodes. Linear methods of the known game also report their exact expectation.
+
+MAPPO settings (``Settings``; chosen by ``lqr_sweep.py``, its table in ``results/lqr/sweep.csv``).
+BenchMARL's defaults (6000 frames per iteration, 45 epochs x 15 minibatches) are sized for long
+games with many agents; here one iteration collects one 30-step episode in each of
+``episodes_per_batch`` vectorised envs. Other choices:
+
+- one parameter set per agent (``share_policy_params=False``): each agent is its own team with
+  its own theta_i, as in the paper, and the agents differ (b_i spans [0.02, 0.81]);
+- gamma = 1: the cost is an undiscounted sum over a horizon that ends in a true termination;
+- rewards scaled by ``reward_scale`` (stage costs are of order 1e-3, and Adam's epsilon of 1e-6
+  would otherwise swamp the gradients);
+- a plain Gaussian around the gain form (no tanh squashing), with an initial exploration scale
+  well below the actions (|u| is about 0.04 here: a scale of 0.05 alone costs more than zero
+  control in expectation);
 - the critic is BenchMARL's MLP on the task's global state (all states and k / K).
 
-Writes ``curves.csv`` (method, iteration, cost, seed, episodes = training episodes used so
-far), ``summary.json`` and ``cost_vs_iteration.png`` to ``--out``: by default ``results/lqr/``,
-and ``results/lqr/quick/`` with ``--quick``, so that a smoke run never replaces the full
-results. Files of an earlier run are replaced only with ``--overwrite``.
+Budgets are counted in training episodes, equal for every learning method (``episode_budget``).
+
+Writes ``curves.csv`` (method, game, iteration, episodes, cost), ``table.csv``,
+``summary.json`` and ``cost_vs_episodes.png`` to ``--out``: by default ``results/lqr/``, and
+``results/lqr/quick/`` with ``--quick``. Files of an earlier run are replaced only with
+``--overwrite``.
 """
 
 from __future__ import annotations
@@ -63,55 +81,95 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 from vmas.simulator.environment.environment import Environment
 
+from benchmarl_gaingain.baselines.constrained_lqr import POLICY_CLASSES, class_optimum
 from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr
-from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
 from benchmarl_gaingain.baselines.zeroth_order import zeroth_order_distributed_lqr
+from benchmarl_gaingain.experiments.lqr_model_based import (
+    Policy,
+    best_masked_linear_gain,
+    masked_linear_policy,
+    time_varying_linear_policy,
+)
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
-from benchmarl_gaingain.tasks.lqr_game import game_instance
+from benchmarl_gaingain.tasks.lqr_game import GameModel
 from benchmarl_gaingain.tasks.registry import GainGainClass, GainGainTask, STATE
 from benchmarl_gaingain.versions import package_versions
 
 GROUP = "agents"
 RESULTS = Path("results/lqr")
-OUTPUT_FILES = ("curves.csv", "summary.json", "cost_vs_iteration.png")
+OUTPUT_FILES = ("curves.csv", "table.csv", "summary.json", "cost_vs_episodes.png")
 EVALUATION_SEED = 2**31 - 1  # away from the small training seeds
-METHODS = {
-    "centralized_lqr": "centralized LQR",
-    "zeroth_order": "zeroth-order (Furieri et al.)",
-    "ours_known": "ours, known graph",
-    "ours_proximity": "ours, proximity graph",
+ORACLE_SEED = 1  # the proximity oracle's training episodes
+
+GAMES = {
+    "known": dict(graph="known"),
+    "proximity": dict(graph="proximity", initial_state_bound=1.0),
+    "proximity_paper": dict(graph="proximity", initial_state_bound=0.1),
 }
-DISTRIBUTED = ("zeroth_order", "ours_known", "ours_proximity")
+CLASS_LABELS = {
+    "time_varying_masked": "time-varying gain masked by W(k)",
+    "time_varying_diagonal": "time-varying diagonal gain",
+    "time_invariant_masked": "time-invariant gain masked by W(k)",
+    "time_invariant_full": "time-invariant full gain",
+    "proximity_oracle": "best time-invariant gain masked by the proximity graph",
+    "zero_control": "zero control",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    label: str
+    game: str  # "known" or "proximity" (the latter is --proximity-game)
+    reference: Optional[str]  # the class whose optimum bounds it, a key of CLASS_LABELS
+    observe_time: bool = False
+
+
+METHODS = {
+    "centralized_lqr": Method("centralized LQR", "known", None),
+    "zeroth_order": Method("zeroth-order (Furieri et al.)", "known", "time_varying_masked"),
+    "ours_known": Method("ours, known graph", "known", "time_invariant_masked"),
+    "ours_known_time": Method("ours, known graph, observes k / K", "known", "time_varying_masked", observe_time=True),
+    "ours_proximity": Method("ours, proximity graph", "proximity", "proximity_oracle"),
+}
+OURS = ("ours_known", "ours_known_time", "ours_proximity")
 
 
 @dataclasses.dataclass(frozen=True)
 class Settings:
-    zo_iterations: int
-    zo_eval_every: int
-    rl_iterations: int
+    episode_budget: int  # training episodes of every learning method
+    zo_eval_every: int  # in iterations
     rl_eval_every: int
     episodes_per_batch: int
     epochs: int
     minibatches: int
     evaluation_episodes: int
-    # The same at every scale:
+    oracle_episodes: int
+    # The same at every scale (lqr_sweep.py):
     zo_step_size: float = 0.1
     zo_smoothing_radius: float = 0.05
-    lr: float = 5e-3  # 60-iteration probes on the known graph: cost 0.158 at 5e-3, 0.162 at 2e-3
+    lr: float = 1e-3
     lmbda: float = 0.95
-    scale_mapping: str = "biased_softplus_0.05_0.0001"  # initial scale 0.05, floor 1e-4
+    reward_scale: float = 1000.0
+    scale_mapping: str = "biased_softplus_0.005_0.00001"  # initial scale 0.005, floor 1e-5
+
+    @property
+    def rl_iterations(self) -> int:
+        return self.episode_budget // self.episodes_per_batch
+
+    @property
+    def zo_iterations(self) -> int:
+        return self.episode_budget // 2  # two episodes per two-point estimate
 
 
 SETTINGS = {
-    # The paper runs the zeroth-order method past 60000 iterations.
     "full": Settings(
-        zo_iterations=100_000, zo_eval_every=1000, rl_iterations=1000, rl_eval_every=10,
-        episodes_per_batch=25, epochs=5, minibatches=2, evaluation_episodes=1000,
+        episode_budget=50_000, zo_eval_every=500, rl_eval_every=10, episodes_per_batch=50, epochs=5,
+        minibatches=2, evaluation_episodes=2000, oracle_episodes=4000,
     ),
     "quick": Settings(
-        zo_iterations=2000, zo_eval_every=200, rl_iterations=4, rl_eval_every=2,
-        episodes_per_batch=10, epochs=2, minibatches=1, evaluation_episodes=100,
+        episode_budget=100, zo_eval_every=10, rl_eval_every=1, episodes_per_batch=25, epochs=2,
+        minibatches=1, evaluation_episodes=100, oracle_episodes=200,
     ),
 }
 
@@ -119,9 +177,9 @@ SETTINGS = {
 @dataclasses.dataclass
 class MethodRun:
     iterations: List[int]
-    costs: List[float]
-    training_episodes_per_iteration: int
-    evaluation_costs: np.ndarray  # per evaluation episode, final policy
+    costs: List[float]  # the method's cost at those iterations (see details["curve_cost"])
+    episodes_per_iteration: int
+    evaluation: Evaluation  # of the final policy
     details: dict
 
 
@@ -136,34 +194,59 @@ def vmas_random_state_kept():
         Environment.vmas_random_state[:] = saved
 
 
-def episode_costs(env: EnvBase, policy: Callable, horizon: int) -> np.ndarray:
-    """Game cost of each env's evaluation episode under ``policy`` (deterministic actions)."""
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    costs: np.ndarray  # game cost of each evaluation episode
+    edge_density: float  # fraction of agent pairs linked, over the steps 0..K-1 of all episodes
+
+
+def evaluate(env: EnvBase, policy: Callable, horizon: int) -> Evaluation:
+    """Each env plays its evaluation episode under ``policy`` (deterministic actions)."""
     with vmas_random_state_kept(), set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         env.set_seed(EVALUATION_SEED)
         rollout = env.rollout(horizon, policy, break_when_any_done=False)
     # stage_cost is the team's, repeated for every agent: [envs, K, agents, 1]
-    return rollout["next", GROUP, "info", "stage_cost"][..., 0, 0].sum(-1).double().numpy()
+    costs = rollout["next", GROUP, "info", "stage_cost"][..., 0, 0].sum(-1).double().numpy()
+    return Evaluation(costs, float(rollout[GROUP, "observation", "neighbour_mask"].mean()))
 
 
-class LinearFeedback:
-    """u(k) = -gains[k] x(k) from the task's global state [x, k / K]: how the centralized and
-    zeroth-order gains play the VMAS game."""
+class ModelPolicy:
+    """A ``Policy`` of ``lqr_model_based`` (u = f(x, k)) playing the VMAS game, from the task's
+    global state [x, k / K]."""
 
-    def __init__(self, gains: np.ndarray, n_agents: int):
-        self.gains = torch.tensor(gains)  # [K, N U, N X]
-        self.n_agents = n_agents
+    def __init__(self, policy: Policy, horizon: int, n_agents: int):
+        self.policy, self.horizon, self.n_agents = policy, horizon, n_agents
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         state = tensordict.get(STATE).double()
-        step = (state[..., -1] * self.gains.shape[0]).round().long()
-        action = -torch.einsum("...ux,...x->...u", self.gains[step], state[..., :-1])
+        step = (state[..., -1] * self.horizon).round().long()
+        action = self.policy(state[..., :-1], step)
         return tensordict.set((GROUP, "action"), action.unflatten(-1, (self.n_agents, -1)).float())
 
 
-def play_linear_gains(task: GainGainClass, instance: LqrInstance, gains: np.ndarray, n_episodes: int) -> np.ndarray:
+def lqr_task(game: str, observe_time: bool = False, reward_scale: float = 1.0) -> GainGainClass:
+    task = GainGainTask.LQR_GAME.get_from_yaml()
+    task.config.update(GAMES[game], observe_time=observe_time, reward_scale=reward_scale)
+    return task
+
+
+def game_model(task: GainGainClass) -> GameModel:
+    config = task.config
+    return GameModel(
+        config["graph"], config["proximity_radius"], "cpu", config["max_steps"], n_agents=config["n_agents"],
+        instance_seed=config["instance_seed"], agent_state_dim=config["agent_state_dim"],
+        agent_action_dim=config["agent_action_dim"], initial_state_bound=config["initial_state_bound"],
+    )
+
+
+def evaluation_env(task: GainGainClass, n_episodes: int) -> EnvBase:
     env = task.get_env_fun(num_envs=n_episodes, continuous_actions=True, seed=EVALUATION_SEED, device="cpu")()
-    env = TransformedEnv(env, Compose(*task.get_env_transforms(env)))
-    return episode_costs(env, LinearFeedback(gains, instance.n_agents), instance.horizon)
+    return TransformedEnv(env, Compose(*task.get_env_transforms(env)))
+
+
+def play(task: GainGainClass, policy: Policy, n_episodes: int) -> Evaluation:
+    horizon, n_agents = task.config["max_steps"], task.config["n_agents"]
+    return evaluate(evaluation_env(task, n_episodes), ModelPolicy(policy, horizon, n_agents), horizon)
 
 
 class GameCostCurve(Callback):
@@ -174,11 +257,11 @@ class GameCostCurve(Callback):
         super().__init__()
         self.every, self.iterations, self.horizon = every, iterations, horizon
         self.iterations_done: List[int] = []
-        self.costs: List[np.ndarray] = []
+        self.evaluations: List[Evaluation] = []
 
     def _evaluate(self, iterations_done: int):
         self.iterations_done.append(iterations_done)
-        self.costs.append(episode_costs(self.experiment.test_env, self.experiment.policy, self.horizon))
+        self.evaluations.append(evaluate(self.experiment.test_env, self.experiment.policy, self.horizon))
 
     def on_setup(self):
         self._evaluate(0)
@@ -189,26 +272,48 @@ class GameCostCurve(Callback):
             self._evaluate(done)
 
 
-def lqr_task(graph: str) -> GainGainClass:
-    task = GainGainTask.LQR_GAME.get_from_yaml()
-    task.config["graph"] = graph
-    return task
+def reference_runs(known: GainGainClass, proximity: GainGainClass, settings: Settings) -> Dict[str, dict]:
+    """The reference lines of both games, each scored on the evaluation episodes."""
+    instance = game_model(known).instance
+    n = settings.evaluation_episodes
+    zero = lambda states, step: torch.zeros_like(states)  # noqa: E731
+    references: Dict[str, dict] = {}
+    for policy_class in POLICY_CLASSES:
+        optimum = class_optimum(instance, policy_class)
+        references[policy_class] = dict(
+            game="known", exact_cost=optimum.expected_cost, lbfgs_iterations=optimum.iterations,
+            evaluation=play(known, time_varying_linear_policy(optimum.gains), n),
+        )
+    references["zero_control"] = dict(
+        game="known", exact_cost=instance.expected_cost(np.zeros(instance.gain_shape)),
+        evaluation=play(known, zero, n),
+    )
+    proximity_game = game_model(proximity)
+    oracle = best_masked_linear_gain(proximity_game, settings.oracle_episodes, ORACLE_SEED)
+    oracle_policy = masked_linear_policy(proximity_game, torch.from_numpy(oracle.gain))
+    references["proximity_oracle"] = dict(
+        game="proximity", training_cost=oracle.training_cost, training_episodes=settings.oracle_episodes,
+        lbfgs_evaluations=len(oracle.costs), gain=oracle.gain.tolist(),
+        evaluation=play(proximity, oracle_policy, n),
+    )
+    references["proximity_zero_control"] = dict(game="proximity", evaluation=play(proximity, zero, n))
+    return references
 
 
-def run_centralized(task: GainGainClass, instance: LqrInstance, settings: Settings) -> MethodRun:
-    solution = solve_finite_horizon_lqr(instance)
+def run_centralized(task: GainGainClass, settings: Settings) -> MethodRun:
+    solution = solve_finite_horizon_lqr(game_model(task).instance)
     return MethodRun(
-        iterations=[0, max(settings.zo_iterations, settings.rl_iterations)],
+        iterations=[0, settings.zo_iterations],
         costs=[solution.expected_cost] * 2,
-        training_episodes_per_iteration=0,
-        evaluation_costs=play_linear_gains(task, instance, solution.gains, settings.evaluation_episodes),
-        details=dict(final_cost=solution.expected_cost, cost="exact expectation"),
+        episodes_per_iteration=0,
+        evaluation=play(task, time_varying_linear_policy(solution.gains), settings.evaluation_episodes),
+        details=dict(exact_cost=solution.expected_cost, curve_cost="exact expectation"),
     )
 
 
-def run_zeroth_order(task: GainGainClass, instance: LqrInstance, settings: Settings, seed: int) -> MethodRun:
+def run_zeroth_order(task: GainGainClass, settings: Settings, seed: int) -> MethodRun:
     result = zeroth_order_distributed_lqr(
-        instance,
+        game_model(task).instance,
         smoothing_radius=settings.zo_smoothing_radius,
         step_size=settings.zo_step_size,
         iterations=settings.zo_iterations,
@@ -221,18 +326,20 @@ def run_zeroth_order(task: GainGainClass, instance: LqrInstance, settings: Setti
     return MethodRun(
         iterations=result.history_iterations.tolist(),
         costs=result.history_costs.tolist(),
-        training_episodes_per_iteration=2,  # J(K + U) and J(K - U), one episode each
-        evaluation_costs=play_linear_gains(task, instance, result.gains, settings.evaluation_episodes),
+        episodes_per_iteration=2,  # J(K + U) and J(K - U), one episode each
+        evaluation=play(task, time_varying_linear_policy(result.gains), settings.evaluation_episodes),
         details=dict(
-            final_cost=result.final_cost, cost="exact expectation", diverged_at=result.diverged_at,
+            exact_cost=result.final_cost, curve_cost="exact expectation", diverged_at=result.diverged_at,
             iterations=settings.zo_iterations, estimator="two_point", step_size=settings.zo_step_size,
             smoothing_radius=settings.zo_smoothing_radius,
         ),
     )
 
 
-def run_attention_gain(graph: str, settings: Settings, seed: int) -> MethodRun:
-    task = lqr_task(graph)
+def mappo_experiment(
+    task: GainGainClass, settings: Settings, seed: int, save_folder: str, callbacks: Sequence[Callback] = ()
+) -> Experiment:
+    """BenchMARL's MAPPO on the LQR game with the settings of the module docstring."""
     horizon = task.config["max_steps"]
     frames = settings.episodes_per_batch * horizon
     config = ExperimentConfig.get_from_yaml()
@@ -251,31 +358,32 @@ def run_attention_gain(graph: str, settings: Settings, seed: int) -> MethodRun:
     config.loggers = []
     config.create_json = False
     config.checkpoint_at_end = False
+    config.save_folder = save_folder
     algorithm = MappoConfig.get_from_yaml()
     algorithm.use_tanh_normal = False
     algorithm.scale_mapping = settings.scale_mapping
     algorithm.lmbda = settings.lmbda
-    curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, horizon)
+    return Experiment(
+        task=task,
+        algorithm_config=algorithm,
+        model_config=AttentionGainConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=seed,
+        config=config,
+        callbacks=list(callbacks),
+    )
+
+
+def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> MethodRun:
+    curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, task.config["max_steps"])
     with tempfile.TemporaryDirectory() as save_folder:  # BenchMARL's run folder holds nothing we keep
-        config.save_folder = save_folder
-        Experiment(
-            task=task,
-            algorithm_config=algorithm,
-            model_config=AttentionGainConfig.get_from_yaml(),
-            critic_model_config=MlpConfig.get_from_yaml(),
-            seed=seed,
-            config=config,
-            callbacks=[curve],
-        ).run()
+        mappo_experiment(task, settings, seed, save_folder, [curve]).run()
     return MethodRun(
         iterations=curve.iterations_done,
-        costs=[float(c.mean()) for c in curve.costs],
-        training_episodes_per_iteration=settings.episodes_per_batch,
-        evaluation_costs=curve.costs[-1],
-        details=dict(
-            final_cost=float(curve.costs[-1].mean()), cost="mean over the evaluation episodes",
-            graph=graph, iterations=settings.rl_iterations,
-        ),
+        costs=[float(e.costs.mean()) for e in curve.evaluations],
+        episodes_per_iteration=settings.episodes_per_batch,
+        evaluation=curve.evaluations[-1],
+        details=dict(curve_cost="mean over the evaluation episodes", iterations=settings.rl_iterations),
     )
 
 
@@ -290,25 +398,85 @@ def paired_gap(costs: np.ndarray, reference: np.ndarray) -> Dict[str, float]:
     }
 
 
-def plot(runs: Dict[str, MethodRun], path: Path, n_evaluation_episodes: int):
-    figure = Figure(figsize=(7, 4.5))
-    ax = figure.subplots()
-    ax.axhline(runs["centralized_lqr"].costs[0], color="black", linestyle="--", label=METHODS["centralized_lqr"])
-    for method in DISTRIBUTED:
-        run = runs[method]
-        # log axis: the iterate before any update is drawn at iteration 1
-        ax.plot([max(i, 1) for i in run.iterations], run.costs, marker=None if method == "zeroth_order" else ".",
-                label=METHODS[method])
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("iteration (zeroth-order: gradient steps; ours: MAPPO iterations)")
-    ax.set_ylabel("game cost")
-    ax.set_title(
-        f"Distributed LQR, N = 5, K = 30; LQR and zeroth-order exact, ours mean of "
-        f"{n_evaluation_episodes} episodes",
+def mean_and_error(costs: np.ndarray) -> Dict[str, float]:
+    return {"mean": float(costs.mean()), "standard_error": float(costs.std(ddof=1) / np.sqrt(len(costs)))}
+
+
+def table_rows(runs: Dict[str, MethodRun], references: Dict[str, dict], proximity_game: str) -> List[dict]:
+    """One row per method and reference line, every cost from the same evaluation episodes."""
+    centralized = runs["centralized_lqr"].evaluation.costs if "centralized_lqr" in runs else None
+    rows = []
+    for name, reference in references.items():
+        game = reference["game"]
+        rows.append(dict(
+            name=name, label=CLASS_LABELS.get(name.removeprefix("proximity_"), name), kind="reference",
+            game=proximity_game if game == "proximity" else game, exact_cost=reference.get("exact_cost"),
+            **_scored(reference["evaluation"], centralized if game == "known" else None, None),
+        ))
+    for name, run in runs.items():
+        method = METHODS[name]
+        reference = references[method.reference]["evaluation"].costs if method.reference else None
+        rows.append(dict(
+            name=name, label=method.label, kind="method",
+            game=proximity_game if method.game == "proximity" else method.game,
+            exact_cost=run.details.get("exact_cost"), reference=method.reference,
+            training_episodes=run.iterations[-1] * run.episodes_per_iteration,
+            **_scored(run.evaluation, centralized if method.game == "known" else None, reference),
+        ))
+    return rows
+
+
+def _scored(evaluation: Evaluation, centralized: Optional[np.ndarray], reference: Optional[np.ndarray]) -> dict:
+    costs = evaluation.costs
+    mean = mean_and_error(costs)
+    row = dict(
+        evaluation_cost=mean["mean"], evaluation_standard_error=mean["standard_error"],
+        edge_density=evaluation.edge_density,
+    )
+    if centralized is not None:
+        gap = paired_gap(costs, centralized)
+        row.update(gap_to_centralized=gap["gap"], gap_to_centralized_se=gap["standard_error"])
+    if reference is not None:
+        gap = paired_gap(costs, reference)
+        row.update(gap_to_reference=gap["gap"], gap_to_reference_se=gap["standard_error"])
+    return row
+
+
+def plot(runs: Dict[str, MethodRun], references: Dict[str, dict], path: Path, settings: Settings, proximity_game: str):
+    figure = Figure(figsize=(12, 4.8))
+    axes = dict(zip(("known", "proximity"), figure.subplots(1, 2)))
+    styles = dict(zip([*POLICY_CLASSES, "proximity_oracle"], [":", "-.", "--", (0, (1, 3)), "--"]))
+    for name, reference in references.items():
+        if name.endswith("zero_control"):
+            continue
+        cost = reference["evaluation"].costs.mean()
+        axes[reference["game"]].axhline(
+            cost, color="grey", linestyle=styles[name], label=f"optimum: {CLASS_LABELS[name]} ({cost:.4f})"
+        )
+    for name, run in runs.items():
+        method = METHODS[name]
+        ax = axes[method.game]
+        if name == "centralized_lqr":
+            ax.axhline(run.costs[0], color="black", linestyle="--", label=f"{method.label} ({run.costs[0]:.4f})")
+            continue
+        episodes = [max(i * run.episodes_per_iteration, 1) for i in run.iterations]
+        ax.plot(episodes, run.costs, marker=None if name == "zeroth_order" else ".", markersize=3, label=method.label)
+    for game, ax in axes.items():
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("training episodes (the iterate before any update at 1)")
+        ax.set_ylabel("game cost")
+        ax.legend(fontsize=7)
+    axes["known"].set_title(
+        f"known graph W(k), x(0) in [-0.1, 0.1]; budget {settings.episode_budget} episodes each", fontsize=9
+    )
+    bound = GAMES[proximity_game]["initial_state_bound"]
+    axes["proximity"].set_title(f"proximity graph (|x_i - x_j| < 0.2), x(0) in [-{bound}, {bound}]", fontsize=9)
+    figure.suptitle(
+        f"Distributed LQR, N = 5, K = 30. Ours and reference lines: mean of {settings.evaluation_episodes} "
+        "common evaluation episodes; LQR and zeroth-order curves: exact expectation",
         fontsize=9,
     )
-    ax.legend()
     figure.tight_layout()
     with atomic_path(path) as partial:
         figure.savefig(partial, dpi=150)
@@ -318,13 +486,23 @@ def default_out(quick: bool) -> Path:
     return RESULTS / ("quick" if quick else "")
 
 
+def write_csv(path: Path, rows: List[dict]) -> None:
+    columns = list(dict.fromkeys(key for row in rows for key in row))
+    with atomic_path(path) as partial, open(partial, "w", newline="") as f:
+        writer = csv.DictWriter(f, columns)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny iteration counts (a smoke run), into results/lqr/quick")
+    parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run), into results/lqr/quick")
     parser.add_argument("--seed", type=int, default=0, help="seed of training and of the zeroth-order method")
     parser.add_argument("--out", type=Path, help="default results/lqr, with --quick results/lqr/quick")
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run in --out")
-    parser.add_argument("--rl-iterations", type=int_at_least(1), help="MAPPO iterations, instead of the scale's")
+    parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
+    parser.add_argument("--proximity-game", choices=[g for g in GAMES if g != "known"], default="proximity")
+    parser.add_argument("--episode-budget", type=int_at_least(1), help="training episodes per method, instead of the scale's")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     out = args.out or default_out(args.quick)
@@ -335,62 +513,56 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     torch.set_num_threads(1)
     started = time.perf_counter()
     settings = SETTINGS["quick" if args.quick else "full"]
-    if args.rl_iterations is not None:
-        settings = dataclasses.replace(settings, rl_iterations=args.rl_iterations)
+    if args.episode_budget is not None:
+        settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
 
-    task = lqr_task("known")
-    instance = game_instance(
-        task.config["max_steps"],
-        n_agents=task.config["n_agents"],
-        instance_seed=task.config["instance_seed"],
-        agent_state_dim=task.config["agent_state_dim"],
-        agent_action_dim=task.config["agent_action_dim"],
-    )
+    games = {"known": "known", "proximity": args.proximity_game}
+    known, proximity = lqr_task("known"), lqr_task(args.proximity_game)
+    references = reference_runs(known, proximity, settings)
     runs: Dict[str, MethodRun] = {}
-    progress = tqdm(METHODS, desc="methods")
-    for method in progress:
-        progress.set_description(METHODS[method])
+    progress = tqdm(args.methods, desc="methods")
+    for name in progress:
+        method = METHODS[name]
+        progress.set_description(method.label)
         method_started = time.perf_counter()
-        if method == "centralized_lqr":
-            runs[method] = run_centralized(task, instance, settings)
-        elif method == "zeroth_order":
-            runs[method] = run_zeroth_order(task, instance, settings, args.seed)
+        if name == "centralized_lqr":
+            runs[name] = run_centralized(known, settings)
+        elif name == "zeroth_order":
+            runs[name] = run_zeroth_order(known, settings, args.seed)
         else:
-            runs[method] = run_attention_gain(method.removeprefix("ours_"), settings, args.seed)
-        runs[method].details["wall_time_s"] = time.perf_counter() - method_started
+            task = lqr_task(games[method.game], method.observe_time, settings.reward_scale)
+            runs[name] = run_attention_gain(task, settings, args.seed)
+        runs[name].details["wall_time_s"] = time.perf_counter() - method_started
 
-    evaluation = {method: run.evaluation_costs for method, run in runs.items()}
-    best_distributed = min(DISTRIBUTED, key=lambda m: evaluation[m].mean())
-    for method, run in runs.items():
-        run.details["evaluation_episode_cost"] = float(evaluation[method].mean())
-        run.details["gap_to_centralized"] = paired_gap(evaluation[method], evaluation["centralized_lqr"])
-        run.details["gap_to_best_distributed"] = paired_gap(evaluation[method], evaluation[best_distributed])
-
+    rows = table_rows(runs, references, args.proximity_game)
+    write_csv(out / "table.csv", rows)
     with atomic_path(out / "curves.csv") as partial, open(partial, "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["method", "iteration", "cost", "seed", "episodes"])
-        for method, run in runs.items():
+        writer.writerow(["method", "game", "iteration", "episodes", "cost", "seed"])
+        for name, run in runs.items():
             for iteration, cost in zip(run.iterations, run.costs):
-                writer.writerow([method, iteration, cost, args.seed, iteration * run.training_episodes_per_iteration])
-    plot(runs, out / "cost_vs_iteration.png", settings.evaluation_episodes)
+                game = games[METHODS[name].game]
+                writer.writerow([name, game, iteration, iteration * run.episodes_per_iteration, cost, args.seed])
+    plot(runs, references, out / "cost_vs_episodes.png", settings, args.proximity_game)
     summary = dict(
         command=" ".join(["python -m benchmarl_gaingain.experiments.lqr", *argv]),
         seed=args.seed,
         scale="quick" if args.quick else "full",
-        settings=dataclasses.asdict(settings),
-        task_config=task.config,
+        settings=dict(dataclasses.asdict(settings), rl_iterations=settings.rl_iterations,
+                      zo_iterations=settings.zo_iterations),
+        games={name: lqr_task(game).config for name, game in games.items()},
         evaluation=dict(
-            episodes=settings.evaluation_episodes,
-            seed=EVALUATION_SEED,
-            note="evaluation_episode_cost and the gaps are over these episodes, which every method plays",
+            episodes=settings.evaluation_episodes, seed=EVALUATION_SEED,
+            note="every evaluation_cost and gap is over these episodes, which every method of a game plays",
         ),
-        best_distributed=best_distributed,
-        methods={method: run.details for method, run in runs.items()},
+        table=rows,
+        references={name: {k: v for k, v in r.items() if k != "evaluation"} for name, r in references.items()},
+        methods={name: run.details for name, run in runs.items()},
         wall_time_s=time.perf_counter() - started,
         versions=package_versions(),
     )
     write_json(out / "summary.json", summary)
-    print(json.dumps({m: run.details["evaluation_episode_cost"] for m, run in runs.items()}, indent=2))
+    print(json.dumps({row["name"]: row["evaluation_cost"] for row in rows}, indent=2))
 
 
 if __name__ == "__main__":

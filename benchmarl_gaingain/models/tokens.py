@@ -28,6 +28,7 @@ LAYOUTS = ("auto", "simple_tag", "pursuit_evasion", "perimeter_defence", "flat",
 
 # Input names read by the structured layout (our own scenarios emit them as a dict observation).
 OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK = "own_state", "neighbour_states", "neighbour_mask"
+OWN_FEATURES = "own_features"  # optional: read by the attention, multiplied by no gain
 
 
 @dataclass
@@ -247,7 +248,11 @@ class PerimeterDefenceLayout(EntityLayout):
 class StructuredLayout:
     """Layout of this package's own scenarios, which observe
     ``own_state`` [X], ``neighbour_states`` [P, X] and ``neighbour_mask`` [P] (True = neighbour).
-    The scenario applies its own communication graph; padding slots have mask False."""
+    The scenario applies its own communication graph; padding slots have mask False.
+
+    An optional ``own_features`` [F] (e.g. the normalised time step) joins the features of the
+    agent's own token only (zeros on the others): the gains may depend on it through the
+    attention, but it is no entity's state, so no gain block multiplies it."""
 
     name = "structured"
     communicates = False
@@ -268,8 +273,9 @@ class StructuredLayout:
                 f"{own}, {NEIGHBOUR_STATES} {neigh}, {NEIGHBOUR_MASK} {mask}"
             )
         self.state_dim = own[-1]
-        self.feature_dim = self.state_dim + 2  # + [is self, is neighbour]
-        self.input_names = [OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK]
+        self.own_feature_dim = input_shapes[OWN_FEATURES][-1] if OWN_FEATURES in input_shapes else 0
+        self.feature_dim = self.state_dim + 2 + self.own_feature_dim  # + [is self, is neighbour]
+        self.input_names = [OWN_STATE, NEIGHBOUR_STATES, NEIGHBOUR_MASK] + ([OWN_FEATURES] if self.own_feature_dim else [])
 
     def local_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
         own = inputs[OWN_STATE]  # [*batch, n_agents, X]
@@ -287,7 +293,14 @@ class StructuredLayout:
             ],
             dim=-1,
         )
-        return Tokens(state=state, features=torch.cat([state, types], dim=-1), distance=distance)
+        features = torch.cat([state, types], dim=-1)
+        if self.own_feature_dim:
+            own_features = torch.cat(
+                [inputs[OWN_FEATURES].unsqueeze(-2), own.new_zeros(*own.shape[:-1], n_neighbours, self.own_feature_dim)],
+                dim=-2,
+            )
+            features = torch.cat([features, own_features], dim=-1)
+        return Tokens(state=state, features=features, distance=distance)
 
 
 def append_extra_tokens(tokens: Tokens, extras: Sequence[Tensor]) -> Tokens:

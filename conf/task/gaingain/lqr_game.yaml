@@ -10,8 +10,15 @@ agent_action_dim: 1
 # Seed of the game instance (b, M(k), R(k), W(k)); initial states and noise vary per episode.
 instance_seed: 0
 # Whom an agent observes: "known" (the instance's sparse W(k)) or "proximity"
-# (|x_i - x_j| < proximity_radius). The cost is masked by the known W(k) in both.
+# (|x_i - x_j| < proximity_radius). The cost is masked by the same graph (the paper's rule).
 graph: known
 proximity_radius: 0.2
+# x_i(0) ~ U[-initial_state_bound, initial_state_bound]; the paper: 0.1.
+initial_state_bound: 0.1
+# Give each agent the normalised time step k / K (a feature of its own token, multiplied by no
+# gain), so that its gains can vary with time; the paper's policy is time-invariant (false).
+observe_time: false
+# Rewards are -reward_scale * c(k) / N; the scale only sizes the learning signal.
+reward_scale: 1.0
 # VMAS clamps actions to [-u_range, u_range]; far above what the game needs.
 u_range: 10.0

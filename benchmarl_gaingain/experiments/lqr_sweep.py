@@ -1,0 +1,104 @@
+"""Short sweeps of ours' MAPPO settings on the LQR game: what ``lqr.SETTINGS`` was chosen from.
+
+    OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr_sweep [--quick] [--game known]
+        [--observe-time] [--variants ...] [--episode-budget E] [--out DIR] [--overwrite]
+
+Each variant changes some fields of the full ``lqr.Settings`` and trains ``attention_gain`` for the
+same budget of training episodes on one game; the table gives its final cost on the common
+evaluation episodes, the gap to the optimum of its class (exact for the known graph, the proximity
+oracle otherwise), the best cost along the curve and the seconds per iteration.
+
+Writes ``sweep_<game>[_time].csv`` and ``.json`` (with the curves, the command, the budget and the
+package versions) to ``--out``: by default ``results/lqr``, with ``--quick`` ``results/lqr/quick``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+from typing import Dict, Optional, Sequence
+
+from tqdm import tqdm
+
+from benchmarl_gaingain.experiments import lqr
+from benchmarl_gaingain.output_files import claim_output_dir, int_at_least, OutputExistsError, write_json
+from benchmarl_gaingain.versions import package_versions
+
+VARIANTS: Dict[str, dict] = {
+    # the settings before this sweep
+    "before": dict(lr=5e-3, reward_scale=1.0, scale_mapping="biased_softplus_0.05_0.0001", episodes_per_batch=25),
+    "rewards_x1000": dict(lr=5e-3, scale_mapping="biased_softplus_0.05_0.0001", episodes_per_batch=25),
+    "scale_0.005": dict(lr=5e-3, episodes_per_batch=25),
+    "lr_1e-3": dict(episodes_per_batch=25),
+    "lr_1e-3_batch_50": dict(),
+    "lr_3e-4_batch_50": dict(lr=3e-4),
+    "scale_0.001_batch_50": dict(scale_mapping="biased_softplus_0.001_0.00001"),
+}
+
+
+def main(argv: Optional[Sequence[str]] = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="a tiny budget, into results/lqr/quick")
+    parser.add_argument("--game", choices=list(lqr.GAMES), default="known")
+    parser.add_argument("--observe-time", action="store_true", help="ours observes k / K")
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--episode-budget", type=int_at_least(1), default=5000, help="training episodes per variant")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, help="default results/lqr, with --quick results/lqr/quick")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier sweep of the same game")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    out = args.out or lqr.default_out(args.quick)
+    stem = f"sweep_{args.game}" + ("_time" if args.observe_time else "")
+    try:
+        claim_output_dir(out, args.overwrite, [f"{stem}.csv", f"{stem}.json"])
+    except OutputExistsError as error:
+        parser.error(str(error))
+    lqr.torch.set_num_threads(1)
+    base = lqr.SETTINGS["quick" if args.quick else "full"]
+    budget = base.episode_budget if args.quick else args.episode_budget
+
+    known = lqr.lqr_task("known")
+    reference_task = lqr.lqr_task(args.game)
+    references = lqr.reference_runs(known, reference_task, base)
+    if args.game == "known":
+        reference_name = "time_varying_masked" if args.observe_time else "time_invariant_masked"
+    else:
+        reference_name = "proximity_oracle"
+    reference = references[reference_name]["evaluation"].costs
+
+    rows, curves = [], {}
+    for name in tqdm(args.variants, desc="variants"):
+        settings = dataclasses.replace(base, episode_budget=budget, **VARIANTS[name])
+        task = lqr.lqr_task(args.game, args.observe_time, settings.reward_scale)
+        started = time.perf_counter()
+        run = lqr.run_attention_gain(task, settings, args.seed)
+        wall = time.perf_counter() - started
+        gap = lqr.paired_gap(run.evaluation.costs, reference)
+        rows.append(dict(
+            variant=name, **{k: getattr(settings, k) for k in ("lr", "reward_scale", "scale_mapping", "episodes_per_batch",
+                                                                "epochs", "minibatches")},
+            episodes=budget, iterations=settings.rl_iterations,
+            final_cost=float(run.evaluation.costs.mean()), gap_to_reference=gap["gap"],
+            gap_to_reference_se=gap["standard_error"], best_cost_on_curve=min(run.costs),
+            edge_density=run.evaluation.edge_density,
+            seconds_per_iteration=wall / settings.rl_iterations,
+        ))
+        curves[name] = dict(iterations=run.iterations, costs=run.costs)
+        lqr.write_csv(out / f"{stem}.csv", rows)  # after every variant: a stopped sweep keeps what it did
+    write_json(out / f"{stem}.json", dict(
+        command=" ".join(["python -m benchmarl_gaingain.experiments.lqr_sweep", *argv]),
+        game=lqr.lqr_task(args.game, args.observe_time).config, reference=reference_name,
+        reference_cost=float(reference.mean()), episode_budget=budget, seed=args.seed,
+        evaluation_episodes=base.evaluation_episodes, rows=rows, curves=curves, versions=package_versions(),
+    ))
+    for row in rows:
+        print(f"{row['variant']:>22}: {row['final_cost']:.4f} ({100 * row['gap_to_reference']:+.1f}%), "
+              f"{row['seconds_per_iteration']:.2f} s/iteration")
+
+
+if __name__ == "__main__":
+    main()

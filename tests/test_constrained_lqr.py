@@ -1,0 +1,102 @@
+"""Exact optima over classes of linear gains (``baselines/constrained_lqr.py``) and the
+model-based proximity oracle (``experiments/lqr_model_based.py``)."""
+
+import numpy as np
+import pytest
+import torch
+
+from benchmarl_gaingain.baselines.constrained_lqr import (
+    POLICY_CLASSES,
+    class_masks,
+    class_optimum,
+    expected_cost_and_gradient,
+)
+from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr
+from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
+from benchmarl_gaingain.experiments.lqr_model_based import (
+    best_masked_linear_gain,
+    episode_costs,
+    masked_linear_policy,
+    sample_episodes,
+    time_varying_linear_policy,
+)
+from benchmarl_gaingain.tasks.lqr_game import GameModel
+
+
+@pytest.fixture(scope="module")
+def instance():
+    return LqrInstance.random(n_agents=4, horizon=6, seed=3, agent_state_dim=2, agent_action_dim=1)
+
+
+def test_gradient_matches_central_differences(instance):
+    rng = np.random.default_rng(0)
+    gains = 0.3 * rng.standard_normal(instance.gain_shape)
+    cost, gradient = expected_cost_and_gradient(instance, gains)
+    assert cost == pytest.approx(instance.expected_cost(gains), rel=1e-12)
+    for _ in range(5):
+        direction = rng.standard_normal(instance.gain_shape)
+        step = 1e-6
+        numeric = (instance.expected_cost(gains + step * direction) - instance.expected_cost(gains - step * direction)) / (2 * step)
+        assert np.sum(gradient * direction) == pytest.approx(numeric, rel=1e-6, abs=1e-10)
+
+
+def test_with_the_mask_all_ones_the_time_varying_optimum_is_the_riccati_solution():
+    complete = LqrInstance.random(n_agents=3, horizon=8, seed=5, graph="complete")
+    assert class_masks(complete, "time_varying_masked").all()
+    riccati = solve_finite_horizon_lqr(complete)
+    optimum = class_optimum(complete, "time_varying_masked")
+    assert optimum.expected_cost == pytest.approx(riccati.expected_cost, rel=1e-9)
+    # the cost is flat along gains that act on small second moments, so gains agree less tightly
+    np.testing.assert_allclose(optimum.gains, riccati.gains, atol=1e-3)
+
+
+def test_class_optima_respect_their_structure_and_order(instance):
+    optima = {name: class_optimum(instance, name) for name in POLICY_CLASSES}
+    for name, optimum in optima.items():
+        assert not np.any(optimum.gains[~class_masks(instance, name)]), name
+        assert optimum.gradient_norm < 1e-6, name
+    first = optima["time_invariant_full"].gains[0]
+    assert np.array_equal(optima["time_invariant_full"].gains, np.broadcast_to(first, instance.gain_shape))
+    riccati = solve_finite_horizon_lqr(instance).expected_cost
+    zero = instance.expected_cost(np.zeros(instance.gain_shape))
+    # diagonal gains are a subset of the masked ones; no class beats the unconstrained optimum
+    assert optima["time_varying_masked"].expected_cost <= optima["time_varying_diagonal"].expected_cost + 1e-12
+    for optimum in optima.values():
+        assert riccati - 1e-12 <= optimum.expected_cost < zero
+
+
+def test_unknown_class_is_refused_by_name(instance):
+    with pytest.raises(ValueError, match="policy_class must be one of .*'time_varying'"):
+        class_optimum(instance, "time_varying")
+
+
+def test_game_model_costs_agree_with_the_exact_expectation_for_linear_gains():
+    game = GameModel("known", 0.2, horizon=10, n_agents=3, instance_seed=2)
+    gains = solve_finite_horizon_lqr(game.instance).gains
+    with torch.no_grad():
+        costs, _ = episode_costs(game, time_varying_linear_policy(gains), sample_episodes(game, 4000, seed=0))
+    standard_error = costs.std() / len(costs) ** 0.5
+    assert abs(float(costs.mean()) - game.instance.expected_cost(gains)) < 4 * standard_error
+
+
+def test_proximity_oracle_on_the_known_graph_approaches_the_exact_class_optimum():
+    # With the known graph the mask does not depend on the state, so the oracle's gain is a
+    # member of the time-invariant masked class: it cannot beat that class's exact optimum,
+    # and trained on enough episodes it comes close to it.
+    game = GameModel("known", 0.2, horizon=10, n_agents=3, instance_seed=2)
+    result = best_masked_linear_gain(game, n_episodes=500, seed=0, max_iterations=60)
+    masks = class_masks(game.instance, "time_invariant_masked")
+    exact = game.instance.expected_cost(masks * result.gain)
+    optimum = class_optimum(game.instance, "time_invariant_masked").expected_cost
+    assert optimum - 1e-12 <= exact < 1.02 * optimum
+    assert result.costs[-1] < result.costs[0]
+
+
+def test_proximity_oracle_masks_its_gain_by_the_state_graph():
+    game = GameModel("proximity", 0.2, horizon=4, n_agents=3, instance_seed=0, initial_state_bound=1.0)
+    states = torch.tensor([[0.0, 0.1, 0.9], [0.0, 0.5, 0.55]], dtype=torch.float64)
+    gain = torch.ones(3, 3, dtype=torch.float64)
+    actions = masked_linear_policy(game, gain)(states, torch.zeros(2, dtype=torch.long))
+    # env 0: agents 0 and 1 linked, 2 alone; env 1: 1 and 2 linked, 0 alone
+    expected = -torch.tensor([[0.1, 0.1, 0.9], [0.0, 1.05, 1.05]], dtype=torch.float64)
+    torch.testing.assert_close(actions, expected)
