@@ -47,6 +47,8 @@ only guards against diverging policies and never shapes a reasonable one.
 
 from __future__ import annotations
 
+from typing import Dict
+
 import torch
 from torch import Tensor
 from vmas.simulator.core import Agent, Sphere, World
@@ -123,6 +125,27 @@ class GameModel:
         self.state_cost = game_tensor(cost_instance.state_cost)  # [K + 1, N X, N X]
         self.input_cost = game_tensor(cost_instance.input_cost)  # [K, N U, N U]
         self.adjacency = game_tensor(instance.adjacency).bool()  # [K + 1, N, N]
+        # others[i] lists the agents other than i, in index order: the neighbour slots of agent i.
+        n_agents = instance.n_agents
+        everyone = torch.arange(n_agents, device=device)
+        self.others = everyone.expand(n_agents, -1)[everyone[:, None] != everyone].view(n_agents, -1)
+
+    def observations(self, states: Tensor, step: Tensor, observe_time: bool) -> Dict[str, Tensor]:
+        """Every agent's observation (see the module docstring), float32, [batch, N, ...]."""
+        n_agents = self.instance.n_agents
+        agent_states = states.view(-1, n_agents, self.instance.agent_state_dim)  # [batch, N, X]
+        everyone = torch.arange(n_agents, device=states.device)[:, None]
+        linked = self.communication_graph(states, step)[:, everyone, self.others]
+        neighbour_states = torch.where(linked.unsqueeze(-1), agent_states[:, self.others], 0.0)
+        observations = {
+            "own_state": agent_states.float(),  # [batch, N, X]
+            "neighbour_states": neighbour_states.float(),  # [batch, N, N - 1, X]
+            "neighbour_mask": linked.float(),  # [batch, N, N - 1]
+        }
+        if observe_time:
+            time_fraction = (step / self.instance.horizon).float()
+            observations["own_features"] = time_fraction[:, None, None].expand(-1, n_agents, 1)
+        return observations
 
     def communication_graph(self, states: Tensor, step: Tensor) -> Tensor:
         """Adjacency at step k, [batch, N, N] bool."""
@@ -183,9 +206,6 @@ class LqrGameScenario(BaseScenario):
         self.instance = self.game.instance
         self.observe_time = observe_time
         self.reward_scale = reward_scale
-        # others[i] lists the agents other than i, in index order: the neighbour slots of agent i.
-        everyone = torch.arange(n_agents, device=device)
-        self.others = everyone.expand(n_agents, -1)[everyone[:, None] != everyone].view(n_agents, -1)
 
         world = World(batch_dim, device, substeps=1)
         for i in range(n_agents):
@@ -229,28 +249,10 @@ class LqrGameScenario(BaseScenario):
         self.stage_cost = cost + torch.where(last, self.game.terminal_cost(self.state), 0.0)
         self._observations = None
 
-    def _communication_graph(self) -> Tensor:
-        return self.game.communication_graph(self.state, self.time)
-
-    def _observe(self) -> dict:
-        n_agents = self.instance.n_agents
-        states = self.state.view(-1, n_agents, self.instance.agent_state_dim)  # [batch, N, X]
-        linked = self._communication_graph()[:, torch.arange(n_agents, device=states.device)[:, None], self.others]
-        neighbour_states = torch.where(linked.unsqueeze(-1), states[:, self.others], 0.0)
-        observations = {
-            "own_state": states.float(),  # [batch, N, X]
-            "neighbour_states": neighbour_states.float(),  # [batch, N, N - 1, X]
-            "neighbour_mask": linked.float(),  # [batch, N, N - 1]
-        }
-        if self.observe_time:
-            time_fraction = (self.time / self.instance.horizon).float()
-            observations["own_features"] = time_fraction[:, None, None].expand(-1, n_agents, 1)
-        return observations
-
     def observation(self, agent: Agent) -> dict:
         # Built once per step for every agent, then sliced: VMAS asks agent by agent.
         if self._observations is None:
-            self._observations = self._observe()
+            self._observations = self.game.observations(self.state, self.time, self.observe_time)
         i = self.agent_index[agent.name]
         return {key: value[:, i] for key, value in self._observations.items()}
 

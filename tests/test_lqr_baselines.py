@@ -172,7 +172,7 @@ def test_sparse_cost_is_masked_and_stays_positive_definite():
     assert shifts_needed > 0
 
 
-@pytest.mark.parametrize("estimator", ["one_point", "two_point"])
+@pytest.mark.parametrize("estimator", ["one_point", "two_point", "authors_one_point"])
 def test_zeroth_order_iterates_respect_the_sparsity_pattern(estimator):
     instance = LqrInstance.random(n_agents=4, horizon=6, seed=5)
     mask = instance.gain_sparsity_masks()
@@ -180,7 +180,7 @@ def test_zeroth_order_iterates_respect_the_sparsity_pattern(estimator):
     result = zeroth_order_distributed_lqr(
         instance,
         smoothing_radius=0.05,
-        step_size=1e-3 if estimator == "one_point" else 0.1,
+        step_size=0.1 if estimator == "two_point" else 1e-3,
         iterations=50,
         rollouts_per_step=4,
         directions_per_step=2,
@@ -191,6 +191,19 @@ def test_zeroth_order_iterates_respect_the_sparsity_pattern(estimator):
     assert np.all(result.gains[~mask] == 0.0)
     assert np.count_nonzero(result.gains[mask]) == mask.sum()
     np.testing.assert_array_equal(result.history_iterations, [0, 10, 20, 30, 40, 50])
+
+
+def test_the_authors_estimator_moves_every_gain_the_same_way():
+    # Its perturbations all have one sign, and its weights J(K + U) d / (2 r) are positive, so
+    # each step raises every allowed gain: the bias behind the paper's "instability".
+    instance = LqrInstance.random(n_agents=4, horizon=6, seed=5)
+    mask = instance.gain_sparsity_masks()
+    result = zeroth_order_distributed_lqr(
+        instance, smoothing_radius=0.1, step_size=1e-4, iterations=30, estimator="authors_one_point", eval_every=10
+    )
+    assert np.all(result.gains[mask] > 0) and np.all(result.gains[~mask] == 0)
+    two_point = zeroth_order_distributed_lqr(instance, smoothing_radius=0.05, step_size=0.1, iterations=30)
+    assert np.any(two_point.gains[mask] < 0) and np.any(two_point.gains[mask] > 0)
 
 
 def test_two_point_zeroth_order_reduces_cost_but_not_below_centralized_optimum():
@@ -284,7 +297,7 @@ def test_baselines_are_numpy_code():
     # Importing the package registers it in BenchMARL (so torch comes along); the baselines'
     # own code must still use only numpy and scipy, so they run wherever those do.
     heavy = {"torch", "benchmarl", "torchrl", "vmas", "tensordict"}
-    for name in ("lqr", "zeroth_order", "lqr_instance"):
+    for name in ("lqr", "zeroth_order", "lqr_instance", "constrained_lqr"):
         tree = ast.parse((Path(benchmarl_gaingain.__file__).parent / "baselines" / f"{name}.py").read_text())
         imported = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
         imported |= {node.module.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}

@@ -248,7 +248,7 @@ def test_quick_experiment_writes_its_three_files(tmp_path):
     curves = (out / "curves.csv").read_text().splitlines()
     assert curves[0] == "method,game,iteration,episodes,cost,seed"
     assert {line.split(",")[0] for line in curves[1:]} == {
-        "centralized_lqr", "zeroth_order", "ours_known", "ours_known_time", "ours_proximity"
+        "centralized_lqr", "zeroth_order", "ours_known", "ours_known_time", "ours_proximity", "backprop", "reinforce"
     }
     summary = json.loads((out / "summary.json").read_text())
     rows = {row["name"]: row for row in summary["table"]}
@@ -256,7 +256,7 @@ def test_quick_experiment_writes_its_three_files(tmp_path):
     assert rows["ours_known"]["reference"] == "time_invariant_masked"
     assert rows["ours_proximity"]["reference"] == "proximity_oracle"
     assert rows["time_invariant_masked"]["exact_cost"] > rows["time_varying_masked"]["exact_cost"]
-    budgets = {rows[name]["training_episodes"] for name in ("zeroth_order", "ours_known", "ours_proximity")}
+    budgets = {rows[name]["training_episodes"] for name in ("zeroth_order", "ours_known", "ours_proximity", "reinforce")}
     assert budgets == {summary["settings"]["episode_budget"]}
     assert summary["versions"]["benchmarl"]
     assert (out / "table.csv").read_text().startswith("name,label,kind,game")

@@ -12,7 +12,15 @@ dimension ``d`` and estimates the gradient of the smoothed cost from
 * one point (the estimator of Furieri et al.): ``(d / r^2) J(K + U) U``;
 * two point: ``(d / (2 r^2)) (J(K + U) - J(K - U)) U``, with both costs taken
   on the same sampled episodes so that the episode noise cancels in the
-  difference.
+  difference;
+* ``authors_one_point``: the estimator of the paper's code
+  (``experiments/iv_a_lqr/case_1_linear_system.py``), kept to reproduce its
+  "instability": ``U`` is ``torch.rand`` (every entry >= 0; <= 0 in our sign
+  convention, see ``_sample_authors_directions``) normalised to a norm uniform in
+  ``[0, r]``, and the estimate is ``(d / (2 r)) J(K + U) U``. Its
+  directions do not average to zero, so the estimate is biased by
+  ``(d / (2 r)) J(K) E[U]``: every gain entry drifts the same way, in proportion
+  to the cost, until the closed loop is unstable.
 
 The step ``K <- K - step_size * grad`` is projected back onto the pattern.
 The exact expected cost is only used for monitoring, never for learning.
@@ -27,8 +35,8 @@ import numpy as np
 
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
 
-Estimator = Literal["one_point", "two_point"]
-_ESTIMATORS = ("one_point", "two_point")
+Estimator = Literal["one_point", "two_point", "authors_one_point"]
+_ESTIMATORS = ("one_point", "two_point", "authors_one_point")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -79,6 +87,17 @@ def _sample_directions(
     return radius * directions / norms
 
 
+def _sample_authors_directions(
+    mask: np.ndarray, n_directions: int, radius: float, rng: np.random.Generator
+) -> np.ndarray:
+    """The paper code's perturbations: entries uniform in [0, 1) on the pattern, rescaled to a
+    norm uniform in [0, radius). That code acts with u = +G x and we with u = -K x, so its
+    all-positive perturbation of G is an all-negative one of K."""
+    directions = -rng.random((n_directions, *mask.shape)) * mask
+    norms = np.sqrt(np.sum(directions**2, axis=(1, 2, 3), keepdims=True))
+    return radius * rng.random((n_directions, 1, 1, 1)) * directions / norms
+
+
 def zeroth_order_distributed_lqr(
     instance: LqrInstance,
     *,
@@ -101,7 +120,7 @@ def zeroth_order_distributed_lqr(
         iterations: number of gradient updates.
         rollouts_per_step: sampled episodes averaged per direction (and sign).
         directions_per_step: directions averaged into one gradient estimate.
-        estimator: ``"one_point"`` or ``"two_point"``.
+        estimator: ``"one_point"``, ``"two_point"`` or ``"authors_one_point"``.
         eval_every: period, in updates, of the exact-cost evaluations (the
             initial and final iterates are always evaluated).
         seed: seed of the generator for directions and episodes.
@@ -145,7 +164,8 @@ def zeroth_order_distributed_lqr(
     diverged_at = None
     with np.errstate(over="ignore", invalid="ignore"):
         for iteration in range(iterations):
-            directions = _sample_directions(mask, directions_per_step, smoothing_radius, rng)
+            sample = _sample_authors_directions if estimator == "authors_one_point" else _sample_directions
+            directions = sample(mask, directions_per_step, smoothing_radius, rng)
             initial_states, disturbances = instance.sample_episode_randomness(
                 (directions_per_step, rollouts_per_step), rng
             )
@@ -159,9 +179,12 @@ def zeroth_order_distributed_lqr(
                 ).mean(axis=1)
                 sampled_costs = np.concatenate([cost_plus, cost_minus])
                 weights = (cost_plus - cost_minus) * n_parameters / (2.0 * smoothing_radius**2)
-            else:
+            elif estimator == "one_point":
                 sampled_costs = cost_plus
                 weights = cost_plus * n_parameters / smoothing_radius**2
+            else:
+                sampled_costs = cost_plus
+                weights = cost_plus * n_parameters / (2.0 * smoothing_radius)
             if is_unstable(sampled_costs):
                 diverged_at = iteration
                 break

@@ -86,11 +86,15 @@ from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr
 from benchmarl_gaingain.baselines.zeroth_order import zeroth_order_distributed_lqr
 from benchmarl_gaingain.experiments.lqr_model_based import (
     Policy,
+    authors_reinforce_loss,
     best_masked_linear_gain,
+    episode_costs,
     masked_linear_policy,
+    sample_episodes,
     time_varying_linear_policy,
 )
 from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.tasks.lqr_game import GameModel
 from benchmarl_gaingain.tasks.registry import GainGainClass, GainGainTask, STATE
@@ -131,8 +135,14 @@ METHODS = {
     "ours_known": Method("ours, known graph", "known", "time_invariant_masked"),
     "ours_known_time": Method("ours, known graph, observes k / K", "known", "time_varying_masked", observe_time=True),
     "ours_proximity": Method("ours, proximity graph", "proximity", "proximity_oracle"),
+    # The authors' own training (their code, not the paper's text), labelled as such:
+    "backprop": Method("ours, trained through the known model (authors' code)", "known", "time_invariant_masked"),
+    "reinforce": Method("ours, authors' REINFORCE (returns not detached)", "proximity", "proximity_oracle"),
+    "zeroth_order_authors": Method(
+        "zeroth-order, authors' all-positive perturbation", "known", "time_varying_masked"
+    ),
 }
-OURS = ("ours_known", "ours_known_time", "ours_proximity")
+MAIN_METHODS = ("centralized_lqr", "zeroth_order", "ours_known", "ours_known_time", "ours_proximity", "backprop", "reinforce")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,6 +158,13 @@ class Settings:
     # The same at every scale (lqr_sweep.py):
     zo_step_size: float = 0.1
     zo_smoothing_radius: float = 0.05
+    # The authors' estimator at their settings (case_1_linear_system.py: r = 0.1, step 1e-5).
+    authors_zo_step_size: float = 1e-5
+    authors_zo_smoothing_radius: float = 0.1
+    # backprop and reinforce: Adam on the same episodes per iteration as MAPPO. The authors run
+    # 1e-5 with one episode per iteration for up to 1e6 iterations, 50x our budget.
+    model_based_lr: float = 1e-3
+    authors_reinforce_scale: float = 1e-4
     lr: float = 1e-3
     lmbda: float = 0.95
     reward_scale: float = 1000.0
@@ -156,10 +173,6 @@ class Settings:
     @property
     def rl_iterations(self) -> int:
         return self.episode_budget // self.episodes_per_batch
-
-    @property
-    def zo_iterations(self) -> int:
-        return self.episode_budget // 2  # two episodes per two-point estimate
 
 
 SETTINGS = {
@@ -259,17 +272,17 @@ class GameCostCurve(Callback):
         self.iterations_done: List[int] = []
         self.evaluations: List[Evaluation] = []
 
-    def _evaluate(self, iterations_done: int):
+    def record(self, iterations_done: int):
         self.iterations_done.append(iterations_done)
         self.evaluations.append(evaluate(self.experiment.test_env, self.experiment.policy, self.horizon))
 
     def on_setup(self):
-        self._evaluate(0)
+        self.record(0)
 
     def on_train_end(self, training_td: TensorDictBase, group: str):
         done = self.experiment.n_iters_performed + 1
         if done % self.every == 0 or done == self.iterations:
-            self._evaluate(done)
+            self.record(done)
 
 
 def reference_runs(known: GainGainClass, proximity: GainGainClass, settings: Settings) -> Dict[str, dict]:
@@ -303,7 +316,7 @@ def reference_runs(known: GainGainClass, proximity: GainGainClass, settings: Set
 def run_centralized(task: GainGainClass, settings: Settings) -> MethodRun:
     solution = solve_finite_horizon_lqr(game_model(task).instance)
     return MethodRun(
-        iterations=[0, settings.zo_iterations],
+        iterations=[0, settings.episode_budget],
         costs=[solution.expected_cost] * 2,
         episodes_per_iteration=0,
         evaluation=play(task, time_varying_linear_policy(solution.gains), settings.evaluation_episodes),
@@ -311,27 +324,28 @@ def run_centralized(task: GainGainClass, settings: Settings) -> MethodRun:
     )
 
 
-def run_zeroth_order(task: GainGainClass, settings: Settings, seed: int) -> MethodRun:
+def run_zeroth_order(task: GainGainClass, settings: Settings, seed: int, authors: bool = False) -> MethodRun:
+    """Two-point estimator (two episodes per iteration), or with ``authors`` the paper code's
+    biased one-point estimator at its settings (one episode per iteration)."""
+    estimator = "authors_one_point" if authors else "two_point"
+    episodes_per_iteration = 1 if authors else 2
+    iterations = settings.episode_budget // episodes_per_iteration
+    options = dict(
+        smoothing_radius=settings.authors_zo_smoothing_radius if authors else settings.zo_smoothing_radius,
+        step_size=settings.authors_zo_step_size if authors else settings.zo_step_size,
+    )
     result = zeroth_order_distributed_lqr(
-        game_model(task).instance,
-        smoothing_radius=settings.zo_smoothing_radius,
-        step_size=settings.zo_step_size,
-        iterations=settings.zo_iterations,
-        estimator="two_point",
-        directions_per_step=1,
-        rollouts_per_step=1,
-        eval_every=settings.zo_eval_every,
-        seed=seed,
+        game_model(task).instance, iterations=iterations, estimator=estimator, directions_per_step=1,
+        rollouts_per_step=1, eval_every=settings.zo_eval_every, seed=seed, **options,
     )
     return MethodRun(
         iterations=result.history_iterations.tolist(),
         costs=result.history_costs.tolist(),
-        episodes_per_iteration=2,  # J(K + U) and J(K - U), one episode each
+        episodes_per_iteration=episodes_per_iteration,
         evaluation=play(task, time_varying_linear_policy(result.gains), settings.evaluation_episodes),
         details=dict(
             exact_cost=result.final_cost, curve_cost="exact expectation", diverged_at=result.diverged_at,
-            iterations=settings.zo_iterations, estimator="two_point", step_size=settings.zo_step_size,
-            smoothing_radius=settings.zo_smoothing_radius,
+            iterations=iterations, estimator=estimator, **options,
         ),
     )
 
@@ -384,6 +398,50 @@ def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> Me
         episodes_per_iteration=settings.episodes_per_batch,
         evaluation=curve.evaluations[-1],
         details=dict(curve_cost="mean over the evaluation episodes", iterations=settings.rl_iterations),
+    )
+
+
+def run_model_based(task: GainGainClass, settings: Settings, seed: int, method: str) -> MethodRun:
+    """The authors' training of ours: ``backprop`` minimises the mean episode cost by
+    backpropagation through the known dynamics and cost, ``reinforce`` their REINFORCE loss
+    (``lqr_model_based.authors_reinforce_loss``). The actor is the one BenchMARL builds for
+    MAPPO, so that the same policy module plays the evaluation episodes."""
+    horizon = task.config["max_steps"]
+    game = game_model(task)
+    curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, horizon)
+    torch.manual_seed(seed)
+    with tempfile.TemporaryDirectory() as save_folder:
+        experiment = mappo_experiment(task, settings, seed, save_folder, [curve])
+        actor = next(m for m in experiment.policy.modules() if isinstance(m, AttentionGain))
+        action_dim = task.config["agent_action_dim"]
+
+        def policy(states: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+            observations = game.observations(states, step, task.config["observe_time"])
+            return actor.feedback(observations)[..., :action_dim].double().flatten(-2)  # the loc
+
+        optimizer = torch.optim.Adam(actor.parameters(), lr=settings.model_based_lr)
+        for iteration in tqdm(range(settings.rl_iterations), desc=method, leave=False):
+            episodes = sample_episodes(game, settings.episodes_per_batch, seed=seed * 1_000_003 + iteration)
+            if method == "backprop":
+                loss = episode_costs(game, policy, episodes)[0].mean()
+            else:
+                loss = authors_reinforce_loss(game, policy, episodes, settings.authors_reinforce_scale)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            done = iteration + 1
+            if done % settings.rl_eval_every == 0 or done == settings.rl_iterations:
+                curve.record(done)
+    return MethodRun(
+        iterations=curve.iterations_done,
+        costs=[float(e.costs.mean()) for e in curve.evaluations],
+        episodes_per_iteration=settings.episodes_per_batch,
+        evaluation=curve.evaluations[-1],
+        details=dict(
+            curve_cost="mean over the evaluation episodes", iterations=settings.rl_iterations,
+            lr=settings.model_based_lr,
+            **({"scale": settings.authors_reinforce_scale} if method == "reinforce" else {}),
+        ),
     )
 
 
@@ -500,7 +558,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of training and of the zeroth-order method")
     parser.add_argument("--out", type=Path, help="default results/lqr, with --quick results/lqr/quick")
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run in --out")
-    parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
+    parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(MAIN_METHODS),
+                        help="default: all but zeroth_order_authors")
     parser.add_argument("--proximity-game", choices=[g for g in GAMES if g != "known"], default="proximity")
     parser.add_argument("--episode-budget", type=int_at_least(1), help="training episodes per method, instead of the scale's")
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -527,8 +586,11 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         method_started = time.perf_counter()
         if name == "centralized_lqr":
             runs[name] = run_centralized(known, settings)
-        elif name == "zeroth_order":
-            runs[name] = run_zeroth_order(known, settings, args.seed)
+        elif name in ("zeroth_order", "zeroth_order_authors"):
+            runs[name] = run_zeroth_order(known, settings, args.seed, authors=name == "zeroth_order_authors")
+        elif name in ("backprop", "reinforce"):
+            task = lqr_task(games[method.game], method.observe_time, settings.reward_scale)
+            runs[name] = run_model_based(task, settings, args.seed, name)
         else:
             task = lqr_task(games[method.game], method.observe_time, settings.reward_scale)
             runs[name] = run_attention_gain(task, settings, args.seed)
@@ -548,8 +610,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         command=" ".join(["python -m benchmarl_gaingain.experiments.lqr", *argv]),
         seed=args.seed,
         scale="quick" if args.quick else "full",
-        settings=dict(dataclasses.asdict(settings), rl_iterations=settings.rl_iterations,
-                      zo_iterations=settings.zo_iterations),
+        settings=dict(dataclasses.asdict(settings), rl_iterations=settings.rl_iterations),
         games={name: lqr_task(game).config for name, game in games.items()},
         evaluation=dict(
             episodes=settings.evaluation_episodes, seed=EVALUATION_SEED,

@@ -9,7 +9,9 @@ same episodes and the gradient is that of one fixed sample average).
   graph the gain mask and the cost depend on the state, so there is no closed form; the best
   time-invariant gain ``u = -(G (.) W(x)) x`` is found by L-BFGS on many sampled episodes. An
   oracle that knows the model, which ours (model-free) should match.
-- :func:`episode_costs`: costs of any policy ``u = policy(x, k)`` on given episodes.
+- :func:`episode_costs`: costs of any policy ``u = policy(x, k)`` on given episodes; its mean
+  is the loss of the authors' known-graph training of ours (``lqr.py --methods backprop``).
+- :func:`authors_reinforce_loss`: the authors' "model-free" REINFORCE (``--methods reinforce``).
 """
 
 from __future__ import annotations
@@ -118,3 +120,28 @@ def best_masked_linear_gain(
     return MaskedGainResult(
         gain=final.numpy(), training_cost=training_cost, evaluations=list(range(1, len(costs) + 1)), costs=costs
     )
+
+
+def authors_reinforce_loss(game: GameModel, policy: Policy, episodes: Episodes, scale: float) -> Tensor:
+    """The loss of the authors' unknown-graph training (``case_1_linear_system.py``, gamma = 1):
+    actions ``u = policy(x, k) + scale * eps`` by ``rsample``, and ``sum_k -log pi(u(k)) G(k)``
+    with the returns-to-go ``G(k)`` (minus the cost from step k on) *not detached*.
+
+    Two consequences, which the experiment shows side by side with MAPPO. With ``rsample`` and a
+    fixed scale, ``log pi(u)`` depends only on ``eps``, so the score-function term is zero and
+    no gradient comes from it. What is left is ``sum_k log pi(u(k)) dG(k)/dtheta``: the gradient
+    of the costs-to-go through the known dynamics and cost (a model-based gradient), weighted by
+    ``log pi`` (about 8.3 per action at scale 1e-4). Their code leaves the terminal cost out of
+    the returns; here it is in the last step's, as in the game. Mean over the episodes."""
+    states = episodes.initial_states
+    log_probs, costs = [], []
+    for k in range(game.instance.horizon):
+        step = torch.full((episodes.count,), k, dtype=torch.long)
+        distribution = torch.distributions.Normal(policy(states, step), scale)
+        actions = distribution.rsample()
+        log_probs.append(distribution.log_prob(actions).mean(-1))
+        costs.append(game.stage_cost(states, actions, step))
+        states = game.next_state(states, actions, episodes.noise[k])
+    costs[-1] = costs[-1] + game.terminal_cost(states)
+    costs_to_go = torch.stack(costs).flip(0).cumsum(0).flip(0)  # [K, n]
+    return (torch.stack(log_probs) * costs_to_go).sum(0).mean()  # -log pi * G with G = -cost to go
