@@ -41,7 +41,8 @@ games with many agents; here one iteration collects one 30-step episode in each 
   its own theta_i, as in the paper, and the agents differ (b_i spans [0.02, 0.81]);
 - gamma = 1: the cost is an undiscounted sum over a horizon that ends in a true termination;
 - rewards scaled by ``reward_scale`` (stage costs are of order 1e-3, and Adam's epsilon of 1e-6
-  would otherwise swamp the gradients);
+  would otherwise swamp the gradients), divided by 100 in the proximity game, whose x(0) is 10x
+  wider;
 - a plain Gaussian around the gain form (no tanh squashing), with an initial exploration scale
   well below the actions (|u| is about 0.04 here: a scale of 0.05 alone costs more than zero
   control in expectation);
@@ -238,8 +239,13 @@ class ModelPolicy:
 
 
 def lqr_task(game: str, observe_time: bool = False, reward_scale: float = 1.0) -> GainGainClass:
+    """The task of ``game``. ``reward_scale`` is meant for x(0) in [-0.1, 0.1]; costs grow with
+    the square of the initial spread, so a wider game divides it by the square of the ratio and
+    its rewards keep the same size."""
     task = GainGainTask.LQR_GAME.get_from_yaml()
-    task.config.update(GAMES[game], observe_time=observe_time, reward_scale=reward_scale)
+    options = dict(GAMES[game], observe_time=observe_time)
+    spread = options.get("initial_state_bound", task.config["initial_state_bound"]) / 0.1
+    task.config.update(options, reward_scale=reward_scale / spread**2)
     return task
 
 
@@ -285,8 +291,9 @@ class GameCostCurve(Callback):
             self.record(done)
 
 
-def reference_runs(known: GainGainClass, proximity: GainGainClass, settings: Settings) -> Dict[str, dict]:
-    """The reference lines of both games, each scored on the evaluation episodes."""
+def reference_runs(known: GainGainClass, proximity: Optional[GainGainClass], settings: Settings) -> Dict[str, dict]:
+    """The reference lines of the known game, and of the proximity game unless it is None, each
+    scored on the evaluation episodes."""
     instance = game_model(known).instance
     n = settings.evaluation_episodes
     zero = lambda states, step: torch.zeros_like(states)  # noqa: E731
@@ -301,6 +308,8 @@ def reference_runs(known: GainGainClass, proximity: GainGainClass, settings: Set
         game="known", exact_cost=instance.expected_cost(np.zeros(instance.gain_shape)),
         evaluation=play(known, zero, n),
     )
+    if proximity is None:
+        return references
     proximity_game = game_model(proximity)
     oracle = best_masked_linear_gain(proximity_game, settings.oracle_episodes, ORACLE_SEED)
     oracle_policy = masked_linear_policy(proximity_game, torch.from_numpy(oracle.gain))
@@ -576,8 +585,9 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
 
     games = {"known": "known", "proximity": args.proximity_game}
-    known, proximity = lqr_task("known"), lqr_task(args.proximity_game)
-    references = reference_runs(known, proximity, settings)
+    known = lqr_task("known")
+    plays_proximity = any(METHODS[name].game == "proximity" for name in args.methods)
+    references = reference_runs(known, lqr_task(args.proximity_game) if plays_proximity else None, settings)
     runs: Dict[str, MethodRun] = {}
     progress = tqdm(args.methods, desc="methods")
     for name in progress:

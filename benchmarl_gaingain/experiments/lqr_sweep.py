@@ -63,7 +63,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
 
     known = lqr.lqr_task("known")
     reference_task = lqr.lqr_task(args.game)
-    references = lqr.reference_runs(known, reference_task, base)
+    references = lqr.reference_runs(known, None if args.game == "known" else reference_task, base)
     if args.game == "known":
         reference_name = "time_varying_masked" if args.observe_time else "time_invariant_masked"
     else:
