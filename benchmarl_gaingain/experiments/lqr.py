@@ -166,7 +166,7 @@ class Settings:
     # 1e-5 with one episode per iteration for up to 1e6 iterations, 50x our budget.
     model_based_lr: float = 1e-3
     authors_reinforce_scale: float = 1e-4
-    lr: float = 1e-3
+    lr: float = 5e-3  # 1e-3 descends about half as fast (sweep_known*)
     lmbda: float = 0.95
     reward_scale: float = 1000.0
     scale_mapping: str = "biased_softplus_0.005_0.00001"  # initial scale 0.005, floor 1e-5
@@ -177,8 +177,9 @@ class Settings:
 
 
 SETTINGS = {
+    # 2000 evaluation episodes take ours about 10 s, as long as 5 training iterations.
     "full": Settings(
-        episode_budget=50_000, zo_eval_every=500, rl_eval_every=10, episodes_per_batch=50, epochs=5,
+        episode_budget=8000, zo_eval_every=200, rl_eval_every=40, episodes_per_batch=25, epochs=5,
         minibatches=2, evaluation_episodes=2000, oracle_episodes=4000,
     ),
     "quick": Settings(
@@ -579,6 +580,9 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     except OutputExistsError as error:
         parser.error(str(error))
     torch.set_num_threads(1)
+    # Subnormal floats (Adam's second moments of tiny gradients, say) are many times slower on
+    # CPU; treating them as zero changes nothing measurable here.
+    torch.set_flush_denormal(True)
     started = time.perf_counter()
     settings = SETTINGS["quick" if args.quick else "full"]
     if args.episode_budget is not None:

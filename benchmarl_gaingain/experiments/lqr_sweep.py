@@ -30,12 +30,12 @@ from benchmarl_gaingain.versions import package_versions
 VARIANTS: Dict[str, dict] = {
     # the settings before this sweep
     "before": dict(lr=5e-3, reward_scale=1.0, scale_mapping="biased_softplus_0.05_0.0001", episodes_per_batch=25),
-    "rewards_x1000": dict(lr=5e-3, scale_mapping="biased_softplus_0.05_0.0001", episodes_per_batch=25),
-    "scale_0.005": dict(lr=5e-3, episodes_per_batch=25),
-    "lr_1e-3": dict(episodes_per_batch=25),
-    "lr_1e-3_batch_50": dict(),
-    "lr_3e-4_batch_50": dict(lr=3e-4),
-    "scale_0.001_batch_50": dict(scale_mapping="biased_softplus_0.001_0.00001"),
+    "rewards_x1000": dict(lr=5e-3, scale_mapping="biased_softplus_0.05_0.0001"),
+    "scale_0.005": dict(lr=5e-3),
+    "lr_1e-3": dict(),
+    "lr_1e-3_batch_50": dict(episodes_per_batch=50),
+    "lr_3e-4": dict(lr=3e-4),
+    "scale_0.001": dict(scale_mapping="biased_softplus_0.001_0.00001"),
 }
 
 
@@ -58,6 +58,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     except OutputExistsError as error:
         parser.error(str(error))
     lqr.torch.set_num_threads(1)
+    lqr.torch.set_flush_denormal(True)  # see lqr.main
     base = lqr.SETTINGS["quick" if args.quick else "full"]
     budget = base.episode_budget if args.quick else args.episode_budget
 
@@ -88,13 +89,14 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
             seconds_per_iteration=wall / settings.rl_iterations,
         ))
         curves[name] = dict(iterations=run.iterations, costs=run.costs)
-        lqr.write_csv(out / f"{stem}.csv", rows)  # after every variant: a stopped sweep keeps what it did
-    write_json(out / f"{stem}.json", dict(
-        command=" ".join(["python -m benchmarl_gaingain.experiments.lqr_sweep", *argv]),
-        game=lqr.lqr_task(args.game, args.observe_time).config, reference=reference_name,
-        reference_cost=float(reference.mean()), episode_budget=budget, seed=args.seed,
-        evaluation_episodes=base.evaluation_episodes, rows=rows, curves=curves, versions=package_versions(),
-    ))
+        # after every variant: a stopped sweep keeps what it did
+        lqr.write_csv(out / f"{stem}.csv", rows)
+        write_json(out / f"{stem}.json", dict(
+            command=" ".join(["python -m benchmarl_gaingain.experiments.lqr_sweep", *argv]),
+            game=lqr.lqr_task(args.game, args.observe_time).config, reference=reference_name,
+            reference_cost=float(reference.mean()), episode_budget=budget, seed=args.seed,
+            evaluation_episodes=base.evaluation_episodes, rows=rows, curves=curves, versions=package_versions(),
+        ))
     for row in rows:
         print(f"{row['variant']:>22}: {row['final_cost']:.4f} ({100 * row['gap_to_reference']:+.1f}%), "
               f"{row['seconds_per_iteration']:.2f} s/iteration")
