@@ -1,5 +1,5 @@
-"""Exact optima over classes of linear gains (``baselines/constrained_lqr.py``) and the
-model-based proximity oracle (``experiments/lqr_model_based.py``)."""
+"""Exact optima over classes of linear gains (``baselines/constrained_lqr.py``), the
+model-based proximity oracle and the authors' REINFORCE loss (``experiments/lqr_model_based.py``)."""
 
 import numpy as np
 import pytest
@@ -14,6 +14,7 @@ from benchmarl_gaingain.baselines.constrained_lqr import (
 from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
 from benchmarl_gaingain.experiments.lqr_model_based import (
+    authors_reinforce_loss,
     best_masked_linear_gain,
     episode_costs,
     masked_linear_policy,
@@ -100,3 +101,22 @@ def test_proximity_oracle_masks_its_gain_by_the_state_graph():
     # env 0: agents 0 and 1 linked, 2 alone; env 1: 1 and 2 linked, 0 alone
     expected = -torch.tensor([[0.1, 0.1, 0.9], [0.0, 1.05, 1.05]], dtype=torch.float64)
     torch.testing.assert_close(actions, expected)
+
+
+def test_the_authors_reinforce_gets_no_gradient_from_its_score_term(monkeypatch):
+    # rsample with a fixed scale: log pi(u) depends on the noise draw only, so detaching it
+    # leaves the gradient unchanged; all of it flows through the dynamics and the cost.
+    game = GameModel("proximity", 0.2, horizon=5, n_agents=3, instance_seed=0, initial_state_bound=1.0)
+    episodes = sample_episodes(game, 64, seed=0)
+    gain = torch.full((3, 3), 0.1, dtype=torch.float64, requires_grad=True)
+    policy = masked_linear_policy(game, gain)
+
+    def gradient():
+        torch.manual_seed(0)
+        return torch.autograd.grad(authors_reinforce_loss(game, policy, episodes, scale=1e-4), gain)[0]
+
+    full = gradient()
+    log_prob = torch.distributions.Normal.log_prob
+    monkeypatch.setattr(torch.distributions.Normal, "log_prob", lambda self, value: log_prob(self, value).detach())
+    torch.testing.assert_close(gradient(), full, rtol=1e-9, atol=0)
+    assert full.abs().max() > 0
