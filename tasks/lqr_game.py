@@ -112,6 +112,8 @@ class GameModel:
         """``instance_options`` are :func:`game_instance`'s other arguments."""
         if graph not in GRAPHS:
             raise ValueError(f"lqr_game graph={graph!r}: expected one of {GRAPHS}")
+        if isinstance(proximity_radius, bool) or not isinstance(proximity_radius, (int, float)) or not proximity_radius > 0:
+            raise ValueError(f"lqr_game proximity_radius={proximity_radius!r}: expected a number > 0")
         self.instance = instance = game_instance(horizon, **instance_options)
         self.graph, self.proximity_radius = graph, proximity_radius
 
@@ -191,8 +193,7 @@ class LqrGameScenario(BaseScenario):
         u_range: float = 10.0,
     ) -> World:
         for name, value in (
-            ("proximity_radius", proximity_radius), ("initial_state_bound", initial_state_bound),
-            ("reward_scale", reward_scale), ("u_range", u_range),
+            ("initial_state_bound", initial_state_bound), ("reward_scale", reward_scale), ("u_range", u_range),
         ):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
                 raise ValueError(f"lqr_game {name}={value!r}: expected a number > 0")

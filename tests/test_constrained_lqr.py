@@ -55,7 +55,7 @@ def test_class_optima_respect_their_structure_and_order(instance):
     optima = {name: class_optimum(instance, name) for name in POLICY_CLASSES}
     for name, optimum in optima.items():
         assert not np.any(optimum.gains[~class_masks(instance, name)]), name
-        assert optimum.gradient_norm < 1e-6, name
+        assert optimum.gradient_norm < 1e-6 and optimum.converged, (name, optimum.message)
     first = optima["time_invariant_full"].gains[0]
     assert np.array_equal(optima["time_invariant_full"].gains, np.broadcast_to(first, instance.gain_shape))
     riccati = solve_finite_horizon_lqr(instance).expected_cost
@@ -75,7 +75,7 @@ def test_game_model_costs_agree_with_the_exact_expectation_for_linear_gains():
     game = GameModel("known", 0.2, horizon=10, n_agents=3, instance_seed=2)
     gains = solve_finite_horizon_lqr(game.instance).gains
     with torch.no_grad():
-        costs, _ = episode_costs(game, time_varying_linear_policy(gains), sample_episodes(game, 4000, seed=0))
+        costs = episode_costs(game, time_varying_linear_policy(gains), sample_episodes(game, 4000, seed=0))
     standard_error = costs.std() / len(costs) ** 0.5
     assert abs(float(costs.mean()) - game.instance.expected_cost(gains)) < 4 * standard_error
 

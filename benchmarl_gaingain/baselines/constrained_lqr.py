@@ -1,8 +1,10 @@
 """Exact optima of the LQR game over structured classes of linear gains.
 
-The reference lines of the paper's Section ``subsec:lqr_results``: a learned policy of a given
-class can at best reach the lowest expected cost of that class, so a learning curve is judged
-against the optimum of its own class, not only against the unconstrained LQR.
+The reference lines of the paper's Section ``subsec:lqr_results``: a learned linear policy of a
+given class can at best reach the lowest expected cost of that class, so a learning curve is
+judged against the optimum of its own class, not only against the unconstrained LQR. (A
+nonlinear policy such as ours is not confined to a linear class; for it the line is a
+reference, not a bound.)
 
 A *policy class* is a set of gain sequences ``K(0..K-1)`` with ``u(k) = -K(k) x(k)``:
 
@@ -94,6 +96,8 @@ class ClassOptimum:
     expected_cost: its exact expected cost.
     iterations: L-BFGS iterations used.
     gradient_norm: the largest entry of the projected gradient at the optimum.
+    converged, message: what L-BFGS said; a line search that met a destabilising trial (an
+        infinite cost) can stop it early, which this records instead of hiding.
     """
 
     policy_class: str
@@ -101,6 +105,8 @@ class ClassOptimum:
     expected_cost: float
     iterations: int
     gradient_norm: float
+    converged: bool
+    message: str
 
 
 def class_optimum(
@@ -122,10 +128,11 @@ def class_optimum(
         return cost, (gradient.sum(0) if invariant else gradient).ravel()
 
     start = np.zeros(int(np.prod(shared_shape if invariant else instance.gain_shape)))
-    result = scipy.optimize.minimize(
-        objective, start, jac=True, method="L-BFGS-B",
-        options=dict(maxiter=max_iterations, ftol=tolerance, gtol=1e-10, maxcor=30),
-    )
+    with np.errstate(over="ignore", invalid="ignore"):
+        result = scipy.optimize.minimize(
+            objective, start, jac=True, method="L-BFGS-B",
+            options=dict(maxiter=max_iterations, ftol=tolerance, gtol=1e-10, maxcor=30),
+        )
     gains = gains_of(result.x)
     gains.setflags(write=False)
     return ClassOptimum(
@@ -134,4 +141,6 @@ def class_optimum(
         expected_cost=instance.expected_cost(gains),
         iterations=int(result.nit),
         gradient_norm=float(np.abs(result.jac).max()),
+        converged=bool(result.success),
+        message=str(result.message),
     )

@@ -13,7 +13,7 @@ and says whom each agent observes (the paper's rule):
   [-0.1, 0.1], where the proximity graph is complete at nearly every step (density 1.00 under
   the best linear gain), i.e. it is the complete graph in disguise; ``--proximity-game`` picks it.
 
-Methods (``METHODS``), each judged against the optimum of its own policy class:
+Methods (``METHODS``), each judged against the linear reference of its own policy class:
 
 - ``centralized_lqr``: the backward Riccati recursion (full state, no graph);
 - ``zeroth_order``: Furieri, Zheng and Kamgarpour (L4DC 2020), time-varying gains masked by
@@ -26,13 +26,16 @@ Methods (``METHODS``), each judged against the optimum of its own policy class:
   masked by the proximity graph of the state, by backpropagation through the known model
   (``lqr_model_based.best_masked_linear_gain``).
 
-The reference lines are exact: ``baselines/constrained_lqr.py`` minimises the exact expected
-cost over each class. One evaluation protocol: every method of a game plays the same
+The known game's reference lines are the exact expected costs of the best linear gains of each
+class (``baselines/constrained_lqr.py``, L-BFGS on the exact cost: local optima where the class
+is not convex). Ours is nonlinear: its gains depend on the states and on the neighbour set, and
+on the known graph the neighbour set, redrawn at every step, carries some of the time step. So
+ours is not confined to the linear class it is compared with, and a negative gap is possible. One evaluation protocol: every method of a game plays the same
 ``evaluation_episodes`` episodes of the VMAS game (one seed), with deterministic actions, and
 every number of the table is a mean over them with its standard error; gaps are paired over
 those episodes. Linear methods of the known game also report their exact expectation.
 
-MAPPO settings (``Settings``; chosen by ``lqr_sweep.py``, its table in ``results/lqr/sweep.csv``).
+MAPPO settings (``Settings``; chosen by ``lqr_sweep.py``, its tables in ``results/lqr/sweep_known*``).
 BenchMARL's defaults (6000 frames per iteration, 45 epochs x 15 minibatches) are sized for long
 games with many agents; here one iteration collects one 30-step episode in each of
 ``episodes_per_batch`` vectorised envs. Other choices:
@@ -126,7 +129,7 @@ CLASS_LABELS = {
 class Method:
     label: str
     game: str  # "known" or "proximity" (the latter is --proximity-game)
-    reference: Optional[str]  # the class whose optimum bounds it, a key of CLASS_LABELS
+    reference: Optional[str]  # the linear class it is compared with, a key of CLASS_LABELS
     observe_time: bool = False
 
 
@@ -163,7 +166,7 @@ class Settings:
     authors_zo_step_size: float = 1e-5
     authors_zo_smoothing_radius: float = 0.1
     # backprop and reinforce: Adam on the same episodes per iteration as MAPPO. The authors run
-    # 1e-5 with one episode per iteration for up to 1e6 iterations, 50x our budget.
+    # 1e-5 with one episode per iteration for up to 1e6 iterations, over 100x our budget.
     model_based_lr: float = 1e-3
     authors_reinforce_scale: float = 1e-4
     lr: float = 5e-3  # 1e-3 descends about half as fast (sweep_known*)
@@ -303,6 +306,7 @@ def reference_runs(known: GainGainClass, proximity: Optional[GainGainClass], set
         optimum = class_optimum(instance, policy_class)
         references[policy_class] = dict(
             game="known", exact_cost=optimum.expected_cost, lbfgs_iterations=optimum.iterations,
+            lbfgs_converged=optimum.converged, lbfgs_message=optimum.message, gradient_norm=optimum.gradient_norm,
             evaluation=play(known, time_varying_linear_policy(optimum.gains), n),
         )
     references["zero_control"] = dict(
@@ -317,6 +321,7 @@ def reference_runs(known: GainGainClass, proximity: Optional[GainGainClass], set
     references["proximity_oracle"] = dict(
         game="proximity", training_cost=oracle.training_cost, training_episodes=settings.oracle_episodes,
         lbfgs_evaluations=len(oracle.costs), gain=oracle.gain.tolist(),
+        note="fitted on these training episodes (in-sample), scored on the evaluation episodes",
         evaluation=play(proximity, oracle_policy, n),
     )
     references["proximity_zero_control"] = dict(game="proximity", evaluation=play(proximity, zero, n))
@@ -326,8 +331,8 @@ def reference_runs(known: GainGainClass, proximity: Optional[GainGainClass], set
 def run_centralized(task: GainGainClass, settings: Settings) -> MethodRun:
     solution = solve_finite_horizon_lqr(game_model(task).instance)
     return MethodRun(
-        iterations=[0, settings.episode_budget],
-        costs=[solution.expected_cost] * 2,
+        iterations=[0],  # nothing to train: one point, drawn as a line
+        costs=[solution.expected_cost],
         episodes_per_iteration=0,
         evaluation=play(task, time_varying_linear_policy(solution.gains), settings.evaluation_episodes),
         details=dict(exact_cost=solution.expected_cost, curve_cost="exact expectation"),
@@ -419,7 +424,6 @@ def run_model_based(task: GainGainClass, settings: Settings, seed: int, method: 
     horizon = task.config["max_steps"]
     game = game_model(task)
     curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, horizon)
-    torch.manual_seed(seed)
     with tempfile.TemporaryDirectory() as save_folder:
         experiment = mappo_experiment(task, settings, seed, save_folder, [curve])
         actor = next(m for m in experiment.policy.modules() if isinstance(m, AttentionGain))
@@ -433,7 +437,7 @@ def run_model_based(task: GainGainClass, settings: Settings, seed: int, method: 
         for iteration in tqdm(range(settings.rl_iterations), desc=method, leave=False):
             episodes = sample_episodes(game, settings.episodes_per_batch, seed=seed * 1_000_003 + iteration)
             if method == "backprop":
-                loss = episode_costs(game, policy, episodes)[0].mean()
+                loss = episode_costs(game, policy, episodes).mean()
             else:
                 loss = authors_reinforce_loss(game, policy, episodes, settings.authors_reinforce_scale)
             optimizer.zero_grad()
@@ -477,7 +481,7 @@ def table_rows(runs: Dict[str, MethodRun], references: Dict[str, dict], proximit
     for name, reference in references.items():
         game = reference["game"]
         rows.append(dict(
-            name=name, label=CLASS_LABELS.get(name.removeprefix("proximity_"), name), kind="reference",
+            name=name, label=CLASS_LABELS.get(name) or CLASS_LABELS[name.removeprefix("proximity_")], kind="reference",
             game=proximity_game if game == "proximity" else game, exact_cost=reference.get("exact_cost"),
             **_scored(reference["evaluation"], centralized if game == "known" else None, None),
         ))

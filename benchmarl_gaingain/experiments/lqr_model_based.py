@@ -17,7 +17,7 @@ same episodes and the gradient is that of one fixed sample average).
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, List, Tuple
+from typing import Callable, List
 
 import numpy as np
 import torch
@@ -46,23 +46,16 @@ def sample_episodes(game: GameModel, n_episodes: int, seed: int) -> Episodes:
     return Episodes(torch.from_numpy(initial_states), torch.from_numpy(noise))
 
 
-def episode_costs(game: GameModel, policy: Policy, episodes: Episodes) -> Tuple[Tensor, float]:
-    """Each episode's cost under ``policy`` [n] (differentiable), and the mean edge density of
-    the communication graph over all steps 0..K (the fraction of agent pairs linked)."""
+def episode_costs(game: GameModel, policy: Policy, episodes: Episodes) -> Tensor:
+    """Each episode's cost under ``policy``, [n], differentiable."""
     states = episodes.initial_states
-    n_agents = game.instance.n_agents
     cost = states.new_zeros(episodes.count)
-    linked_pairs = 0.0
-    for k in range(game.instance.horizon + 1):
+    for k in range(game.instance.horizon):
         step = torch.full((episodes.count,), k, dtype=torch.long)
-        graph = game.communication_graph(states, step)
-        linked_pairs += float(graph.sum() - episodes.count * n_agents) / (episodes.count * n_agents * (n_agents - 1))
-        if k == game.instance.horizon:
-            break
         actions = policy(states, step)
         cost = cost + game.stage_cost(states, actions, step)
         states = game.next_state(states, actions, episodes.noise[k])
-    return cost + game.terminal_cost(states), linked_pairs / (game.instance.horizon + 1)
+    return cost + game.terminal_cost(states)
 
 
 def time_varying_linear_policy(gains: np.ndarray) -> Policy:
@@ -87,8 +80,7 @@ def masked_linear_policy(game: GameModel, gain: Tensor) -> Policy:
 class MaskedGainResult:
     gain: np.ndarray  # [N U, N X]
     training_cost: float  # mean over the training episodes
-    evaluations: List[int]  # L-BFGS function evaluations at each recorded cost
-    costs: List[float]
+    costs: List[float]  # at each L-BFGS function evaluation
 
 
 def best_masked_linear_gain(
@@ -108,7 +100,7 @@ def best_masked_linear_gain(
 
     def closure() -> Tensor:
         optimizer.zero_grad()
-        cost = episode_costs(game, masked_linear_policy(game, gain), episodes)[0].mean()
+        cost = episode_costs(game, masked_linear_policy(game, gain), episodes).mean()
         cost.backward()
         costs.append(cost.item())
         return cost
@@ -116,10 +108,8 @@ def best_masked_linear_gain(
     optimizer.step(closure)
     final = gain.detach()
     with torch.no_grad():
-        training_cost = float(episode_costs(game, masked_linear_policy(game, final), episodes)[0].mean())
-    return MaskedGainResult(
-        gain=final.numpy(), training_cost=training_cost, evaluations=list(range(1, len(costs) + 1)), costs=costs
-    )
+        training_cost = float(episode_costs(game, masked_linear_policy(game, final), episodes).mean())
+    return MaskedGainResult(gain=final.numpy(), training_cost=training_cost, costs=costs)
 
 
 def authors_reinforce_loss(game: GameModel, policy: Policy, episodes: Episodes, scale: float) -> Tensor:
@@ -131,7 +121,8 @@ def authors_reinforce_loss(game: GameModel, policy: Policy, episodes: Episodes, 
     fixed scale, ``log pi(u)`` depends only on ``eps``, so the score-function term is zero and
     no gradient comes from it. What is left is ``sum_k log pi(u(k)) dG(k)/dtheta``: the gradient
     of the costs-to-go through the known dynamics and cost (a model-based gradient), weighted by
-    ``log pi`` (about 8.3 per action at scale 1e-4). Their code leaves the terminal cost out of
+    ``log pi`` (7.8 in expectation per action at scale 1e-4; averaged over the agents' actions,
+    as their code does). Their code leaves the terminal cost out of
     the returns; here it is in the last step's, as in the game. Mean over the episodes."""
     states = episodes.initial_states
     log_probs, costs = [], []

@@ -5,8 +5,8 @@
 
 Each variant changes some fields of the full ``lqr.Settings`` and trains ``attention_gain`` for the
 same budget of training episodes on one game; the table gives its final cost on the common
-evaluation episodes, the gap to the optimum of its class (exact for the known graph, the proximity
-oracle otherwise), the best cost along the curve and the seconds per iteration.
+evaluation episodes, the gap to the linear reference of its class (the exact optimum of the
+time-invariant or time-varying masked gain on the known graph, the proximity oracle otherwise), the best cost along the curve and the seconds per iteration.
 
 Writes ``sweep_<game>[_time].csv`` and ``.json`` (with the curves, the command, the budget and the
 package versions) to ``--out``: by default ``results/lqr``, with ``--quick`` ``results/lqr/quick``.
@@ -32,9 +32,9 @@ VARIANTS: Dict[str, dict] = {
     "before": dict(lr=5e-3, reward_scale=1.0, scale_mapping="biased_softplus_0.05_0.0001", episodes_per_batch=25),
     "rewards_x1000": dict(lr=5e-3, scale_mapping="biased_softplus_0.05_0.0001"),
     "scale_0.005": dict(lr=5e-3),
-    "lr_1e-3": dict(),
-    "lr_1e-3_batch_50": dict(episodes_per_batch=50),
-    "lr_3e-4": dict(lr=3e-4),
+    "lr_1e-3": dict(lr=1e-3),
+    "lr_1e-3_batch_50": dict(lr=1e-3, episodes_per_batch=50),
+    "batch_50": dict(episodes_per_batch=50),
     "scale_0.001": dict(scale_mapping="biased_softplus_0.001_0.00001"),
 }
 
@@ -45,7 +45,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--game", choices=list(lqr.GAMES), default="known")
     parser.add_argument("--observe-time", action="store_true", help="ours observes k / K")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
-    parser.add_argument("--episode-budget", type=int_at_least(1), default=5000, help="training episodes per variant")
+    parser.add_argument("--episode-budget", type=int_at_least(1), help="training episodes per variant (default 4000; --quick: 100)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="default results/lqr, with --quick results/lqr/quick")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier sweep of the same game")
@@ -60,7 +60,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     lqr.torch.set_num_threads(1)
     lqr.torch.set_flush_denormal(True)  # see lqr.main
     base = lqr.SETTINGS["quick" if args.quick else "full"]
-    budget = base.episode_budget if args.quick else args.episode_budget
+    budget = args.episode_budget or (base.episode_budget if args.quick else 4000)
 
     known = lqr.lqr_task("known")
     reference_task = lqr.lqr_task(args.game)
