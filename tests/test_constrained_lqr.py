@@ -13,14 +13,7 @@ from benchmarl_gaingain.baselines.constrained_lqr import (
 )
 from benchmarl_gaingain.baselines.lqr import solve_finite_horizon_lqr
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
-from benchmarl_gaingain.experiments.lqr_model_based import (
-    authors_reinforce_loss,
-    best_masked_linear_gain,
-    episode_costs,
-    masked_linear_policy,
-    sample_episodes,
-    time_varying_linear_policy,
-)
+from benchmarl_gaingain.experiments import lqr_model_based as model_based
 from benchmarl_gaingain.tasks.lqr_game import GameModel
 
 
@@ -75,7 +68,7 @@ def test_game_model_costs_agree_with_the_exact_expectation_for_linear_gains():
     game = GameModel("known", 0.2, horizon=10, n_agents=3, instance_seed=2)
     gains = solve_finite_horizon_lqr(game.instance).gains
     with torch.no_grad():
-        costs = episode_costs(game, time_varying_linear_policy(gains), sample_episodes(game, 4000, seed=0))
+        costs = model_based.episode_costs(game, model_based.time_varying_linear_policy(gains), model_based.sample_episodes(game, 4000, seed=0))
     standard_error = costs.std() / len(costs) ** 0.5
     assert abs(float(costs.mean()) - game.instance.expected_cost(gains)) < 4 * standard_error
 
@@ -85,7 +78,7 @@ def test_proximity_oracle_on_the_known_graph_approaches_the_exact_class_optimum(
     # member of the time-invariant masked class: it cannot beat that class's exact optimum,
     # and trained on enough episodes it comes close to it.
     game = GameModel("known", 0.2, horizon=10, n_agents=3, instance_seed=2)
-    result = best_masked_linear_gain(game, n_episodes=500, seed=0, max_iterations=60)
+    result = model_based.best_masked_linear_gain(game, n_episodes=500, seed=0, max_iterations=60)
     masks = class_masks(game.instance, "time_invariant_masked")
     exact = game.instance.expected_cost(masks * result.gain)
     optimum = class_optimum(game.instance, "time_invariant_masked").expected_cost
@@ -97,7 +90,7 @@ def test_proximity_oracle_masks_its_gain_by_the_state_graph():
     game = GameModel("proximity", 0.2, horizon=4, n_agents=3, instance_seed=0, initial_state_bound=1.0)
     states = torch.tensor([[0.0, 0.1, 0.9], [0.0, 0.5, 0.55]], dtype=torch.float64)
     gain = torch.ones(3, 3, dtype=torch.float64)
-    actions = masked_linear_policy(game, gain)(states, torch.zeros(2, dtype=torch.long))
+    actions = model_based.masked_linear_policy(game, gain)(states, torch.zeros(2, dtype=torch.long))
     # env 0: agents 0 and 1 linked, 2 alone; env 1: 1 and 2 linked, 0 alone
     expected = -torch.tensor([[0.1, 0.1, 0.9], [0.0, 1.05, 1.05]], dtype=torch.float64)
     torch.testing.assert_close(actions, expected)
@@ -107,13 +100,13 @@ def test_the_authors_reinforce_gets_no_gradient_from_its_score_term(monkeypatch)
     # rsample with a fixed scale: log pi(u) depends on the noise draw only, so detaching it
     # leaves the gradient unchanged; all of it flows through the dynamics and the cost.
     game = GameModel("proximity", 0.2, horizon=5, n_agents=3, instance_seed=0, initial_state_bound=1.0)
-    episodes = sample_episodes(game, 64, seed=0)
+    episodes = model_based.sample_episodes(game, 64, seed=0)
     gain = torch.full((3, 3), 0.1, dtype=torch.float64, requires_grad=True)
-    policy = masked_linear_policy(game, gain)
+    policy = model_based.masked_linear_policy(game, gain)
 
     def gradient():
         torch.manual_seed(0)
-        return torch.autograd.grad(authors_reinforce_loss(game, policy, episodes, scale=1e-4), gain)[0]
+        return torch.autograd.grad(model_based.authors_reinforce_loss(game, policy, episodes, scale=1e-4), gain)[0]
 
     full = gradient()
     log_prob = torch.distributions.Normal.log_prob
