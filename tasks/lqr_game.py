@@ -84,17 +84,27 @@ def game_instance(
     )
 
 
+def require_positive(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ValueError(f"lqr_game {name}={value!r}: expected a number > 0")
+
+
 def proximity_graph(states: Tensor, radius: float) -> Tensor:
     """(i, j) linked iff |x_i - x_j| < radius: states [*batch, N, X] -> [*batch, N, N] bool."""
     return torch.cdist(states, states) < radius
+
+
+def block_mask(graph: Tensor, row_block: int, column_block: int) -> Tensor:
+    """kron(W, ones(row_block, column_block)) per batch entry: graph [*batch, N, N] ->
+    [*batch, N row_block, N column_block], the entries that agent pairs linked by W may couple."""
+    return graph.repeat_interleave(row_block, dim=-2).repeat_interleave(column_block, dim=-1)
 
 
 def graph_masked(matrices: Tensor, graph: Tensor, block: int) -> Tensor:
     """M (.) kron(W, ones(block, block)) per batch entry, the diagonal shifted up where the
     smallest eigenvalue fell below ``EIGENVALUE_FLOOR`` (see the module docstring).
     matrices [*batch, N block, N block], graph [*batch, N, N] bool."""
-    mask = graph.repeat_interleave(block, dim=-1).repeat_interleave(block, dim=-2)
-    masked = matrices * mask
+    masked = matrices * block_mask(graph, block, block)
     shift = (EIGENVALUE_FLOOR - torch.linalg.eigvalsh(masked)[..., 0]).clamp(min=0)
     return masked + shift[..., None, None] * torch.eye(masked.shape[-1], dtype=masked.dtype, device=masked.device)
 
@@ -112,8 +122,7 @@ class GameModel:
         """``instance_options`` are :func:`game_instance`'s other arguments."""
         if graph not in GRAPHS:
             raise ValueError(f"lqr_game graph={graph!r}: expected one of {GRAPHS}")
-        if isinstance(proximity_radius, bool) or not isinstance(proximity_radius, (int, float)) or not proximity_radius > 0:
-            raise ValueError(f"lqr_game proximity_radius={proximity_radius!r}: expected a number > 0")
+        require_positive("proximity_radius", proximity_radius)
         self.instance = instance = game_instance(horizon, **instance_options)
         self.graph, self.proximity_radius = graph, proximity_radius
 
@@ -195,8 +204,7 @@ class LqrGameScenario(BaseScenario):
         for name, value in (
             ("initial_state_bound", initial_state_bound), ("reward_scale", reward_scale), ("u_range", u_range),
         ):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ValueError(f"lqr_game {name}={value!r}: expected a number > 0")
+            require_positive(name, value)
         if not isinstance(observe_time, bool):
             raise ValueError(f"lqr_game observe_time={observe_time!r}: expected true or false")
         self.game = GameModel(
@@ -247,7 +255,9 @@ class LqrGameScenario(BaseScenario):
         self.state = self.game.next_state(self.state, action, noise)
         self.time = self.time + 1
         last = self.time == self.instance.horizon
-        self.stage_cost = cost + torch.where(last, self.game.terminal_cost(self.state), 0.0)
+        if last.any():  # the terminal cost's mask costs an eigendecomposition with the proximity graph
+            cost = cost + torch.where(last, self.game.terminal_cost(self.state), 0.0)
+        self.stage_cost = cost
         self._observations = None
 
     def observation(self, agent: Agent) -> dict:

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from benchmarl_gaingain.tasks.lqr_game import GameModel
+from benchmarl_gaingain.tasks.lqr_game import GameModel, block_mask
 
 Policy = Callable[[Tensor, Tensor], Tensor]  # (states [b, N X], steps [b]) -> actions [b, N U]
 
@@ -70,7 +70,7 @@ def masked_linear_policy(game: GameModel, gain: Tensor) -> Policy:
 
     def policy(states: Tensor, step: Tensor) -> Tensor:
         graph = game.communication_graph(states, step)
-        mask = graph.repeat_interleave(instance.agent_action_dim, -2).repeat_interleave(instance.agent_state_dim, -1)
+        mask = block_mask(graph, instance.agent_action_dim, instance.agent_state_dim)
         return -torch.einsum("bux,bx->bu", gain * mask, states)
 
     return policy
