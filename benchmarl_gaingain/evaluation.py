@@ -45,7 +45,7 @@ ROLE_GROUPS: Dict[str, Dict[str, str]] = {
     "vmas/simple_tag": {"pursuer": "adversary", "evader": "agent"},
     "gaingain/simple_tag_3v3": {"pursuer": "pursuer", "evader": "evader"},
 }
-OWN_POSITION = slice(2, 4)  # [own vel, own pos, ...] in both tasks' observations
+OWN_VELOCITY, OWN_POSITION = slice(0, 2), slice(2, 4)  # [own vel, own pos, ...] in both tasks' observations
 DEFAULT_CATCH_RADIUS = 0.125
 # stats.paired_outcomes names the two directions by role: a pursuer wins with more, an evader with fewer.
 _DIRECTION = {True: "pursuer", False: "evader"}
@@ -147,6 +147,12 @@ def _check_role(policy: LoadedPolicy, role: str) -> None:
 def rollout(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> TensorDictBase:
     """One batched game of ``episodes`` episodes, one policy per group of the task (the task
     config of the first); the rollout's "next" tensordict, [episodes, steps]."""
+    return rollout_steps(players, episodes, seed)["next"]  # the states after each step, which the metrics count on
+
+
+def rollout_steps(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> TensorDictBase:
+    """``rollout``'s whole tensordict, [episodes, steps]: each step's observations and actions,
+    and under "next" the states after it."""
     first = players[0]
     for player in players[1:]:
         if player.task_name != first.task_name:
@@ -179,7 +185,7 @@ def rollout(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> Tensor
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         played = env.rollout(max_steps=task.max_steps(env), policy=policy, break_when_any_done=False)
     env.close()
-    return played["next"]  # the states after each step, which the metrics count on
+    return played
 
 
 def play(pursuer: LoadedPolicy, evader: LoadedPolicy, episodes: int, seed: int) -> torch.Tensor:

@@ -51,7 +51,7 @@ SECOND_RUNS = {
     "navigation scalability": (navigation, ["scalability", "--results-dir", "OUT"], "scalability.json", "scalability"),
     "perimeter": (perimeter, ["--quick", "--results-dir", "OUT", "--policy-dir", "POLICIES"], "evaluation.csv", "run"),
     "robotarium": (robotarium, ["--policies", "policies/mappo/attention_gain", "--quick", "--out", "OUT"],
-                   "episodes.csv", "run"),
+                   "transfer.csv", "run"),
     "robotarium export": (robotarium, ["--policies", "policies/mappo/attention_gain", "--export", "OUT"], "game.json",
                           "export_submission"),
 }

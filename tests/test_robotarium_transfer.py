@@ -6,6 +6,7 @@ import copy
 import os
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -24,9 +25,12 @@ from benchmarl_gaingain.transfer import robotarium
 from benchmarl_gaingain.transfer.numpy_policy import (
     ACTIVATIONS,
     ArenaMap,
+    GameLoop,
     NumpyPolicy,
     observations,
     TeamDynamics,
+    TrapMonitor,
+    TrapRule,
 )
 from test_outputs_cli import strict_json
 from test_plugin import tiny_experiment_config
@@ -34,11 +38,12 @@ from test_plugin import tiny_experiment_config
 TASK = "gaingain/simple_tag_3v3"
 
 
-def experiment_for(tmp_path, share_params=True, comm_radius=None) -> Experiment:
+def experiment_for(tmp_path, share_params=True, comm_radius=None, model=None) -> Experiment:
     task = task_config_registry[TASK].get_from_yaml()
     task.config["max_steps"] = 5
-    model = AttentionGainConfig.get_from_yaml()
-    model.comm_radius = comm_radius
+    if model is None:
+        model = AttentionGainConfig.get_from_yaml()
+        model.comm_radius = comm_radius
     config = tiny_experiment_config(tmp_path)
     config.share_policy_params = share_params
     return Experiment(
@@ -147,20 +152,152 @@ def test_team_dynamics_reproduce_a_vmas_step(vmas_env):
     assert np.isclose(np.linalg.norm(moved[0]), world.agents[0].max_speed, atol=1e-5)
 
 
-def test_arena_map_round_trips_and_fits_the_certificate():
-    arena, steps = robotarium.arena_map(
-        [-1.6, 1.6, -1.0, 1.0], bound=1.0, fastest=1.3, dt=0.1, time_step=0.033
+@pytest.mark.parametrize("safety_radius, scale", [(0.17, 0.915), (0.13, 0.935)])
+def test_arena_map_is_isotropic_round_trips_and_fits_the_certificate(safety_radius, scale):
+    arena, steps, square = robotarium.arena_map(
+        [-1.6, 1.6, -1.0, 1.0], safety_radius, bound=1.0, fastest=1.3, dt=0.1, time_step=0.033
     )
-    assert np.allclose(arena.scale, (1.515, 0.915)) and steps == 30
-    assert np.isclose(arena.time_dilation, 9.9)
+    assert isinstance(arena, ArenaMap) and np.isclose(arena.scale, scale) and steps == 19
+    assert square == [-1.0, 1.0, -1.0, 1.0]  # the largest centred square: 2 x 2 m
+    # The certificate keeps points safety_radius / 2 inside the square: the training arena's image.
+    assert np.isclose(arena.half_extent(), 1.0 - safety_radius / 2)
+    assert np.isclose(arena.time_dilation, 19 * 0.033 / 0.1)
     rng = np.random.default_rng(5)
     p, v = rng.uniform(-1, 1, (50, 2)), rng.uniform(-1.3, 1.3, (50, 2))
     assert np.allclose(arena.to_training(arena.to_physical(p)), p)
     assert np.allclose(arena.velocity_to_training(arena.velocity_to_physical(v)), v)
-    assert np.allclose(arena.to_physical(np.array([1.0, 1.0])), [1.6 - 0.085, 1.0 - 0.085])
+    # One scale: a distance maps to the same length in every direction.
+    directions = np.stack([np.cos(np.linspace(0, np.pi, 7)), np.sin(np.linspace(0, np.pi, 7))], -1)
+    assert np.allclose(np.linalg.norm(arena.to_physical(0.125 * directions), axis=-1), 0.125 * scale)
     fastest = arena.velocity_to_physical(np.array([1.3, 0.0]))
-    assert 0.19 < np.linalg.norm(fastest) <= robotarium.BARRIER["magnitude_limit"]
-    assert isinstance(arena, ArenaMap)
+    assert 0.18 < np.linalg.norm(fastest) <= robotarium.MAGNITUDE_LIMIT
+
+
+@pytest.mark.parametrize("radius", [0.1, 1.2])
+def test_a_safety_radius_rps_refuses_is_named(radius, tmp_path, capsys):
+    with pytest.raises(ValueError, match=f"safety radius {radius} m"):
+        robotarium.arena_map([-1.6, 1.6, -1.0, 1.0], radius, 1.0, 1.3, 0.1, 0.033)
+    with pytest.raises(SystemExit):
+        robotarium.main(["--policies", str(tmp_path), "--safety-radius", str(radius), "--out", str(tmp_path / "out")])
+    assert f"safety radius {radius} m" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+RULE = TrapRule(distance=0.22, speed_fraction=0.25, hold_time=1.0)
+
+
+def trap_run(steps, period=0.6, n_pursuers=1):
+    """Feeds (pursuer offset from the evader, evader displacement per step, evader command)
+    steps to a monitor with one pursuer and one evader; returns it."""
+    monitor = TrapMonitor(RULE, n_pursuers, 1, period)
+    evader = np.zeros(2)
+    for offset, moved, command in steps:
+        start = np.array([evader + offset, evader])
+        evader = evader + moved
+        monitor.update(start, np.array([evader + offset, evader]), np.array([[0.0, 0.0], command]))
+    return monitor
+
+
+def test_trap_needs_a_close_pursuer_and_a_blocked_evader_for_the_hold_time():
+    close, far = np.array([0.2, 0.0]), np.array([0.3, 0.0])
+    push, pinned = np.array([0.1, 0.0]), np.zeros(2)
+    # 1 s at 0.6 s per step: 2 steps; trapped at the end of the second.
+    monitor = trap_run([(close, pinned, push)] * 2)
+    assert monitor.hold_steps == 2 and monitor.trapped_at[0] == pytest.approx(1.2) and monitor.game_over()
+    assert np.isnan(trap_run([(close, pinned, push)]).trapped_at[0])  # 0.6 s is not 1 s
+    assert np.isnan(trap_run([(far, pinned, push)] * 5).trapped_at[0])  # nobody close
+    # moving at 0.03 m/s of 0.1 commanded (0.3 > 0.25): it gets away, slowly
+    assert np.isnan(trap_run([(close, np.array([0.018, 0.0]), push)] * 5).trapped_at[0])
+    # moving at 0.02 m/s of 0.1 (0.2 < 0.25): held
+    assert trap_run([(close, np.array([0.012, 0.0]), push)] * 2).trapped_at[0] == pytest.approx(1.2)
+    # standing still by choice is not being trapped
+    assert np.isnan(trap_run([(close, pinned, np.zeros(2))] * 5).trapped_at[0])
+    # a free step breaks the streak; the trap counts once, at its first time
+    broken = trap_run([(close, pinned, push), (far, pinned, push), (close, pinned, push), (close, pinned, push)])
+    assert broken.trapped_at[0] == pytest.approx(2.4)
+    again = trap_run([(close, pinned, push)] * 2 + [(far, push, push)] * 2 + [(close, pinned, push)] * 2)
+    assert again.trapped_at[0] == pytest.approx(1.2)
+    assert TrapMonitor(RULE, 1, 1, 0.5).hold_steps == 2  # an exact multiple does not round up
+
+
+class StubRobots:
+    """rps's Robotarium interface, robots pinned where they start (every command blocked)."""
+
+    number_of_robots, wheel_radius, base_length, max_wheel_velocity = 4, 0.016, 0.105, 12.5
+
+    def __init__(self, poses):
+        self.poses, self.steps = poses, 0
+
+    def get_poses(self):
+        return self.poses
+
+    def set_velocities(self, ids, dxu):
+        pass
+
+    def step(self):
+        self.steps += 1
+
+
+def test_the_game_loop_ends_when_every_evader_is_trapped():
+    # two pursuers each beside an evader; every evader pushes, and the certificate blocks all
+    poses = np.array([[0.0, 0.5, 0.2, 0.7], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    controller = SimpleNamespace(command=lambda points: np.tile([0.1, 0.0], (4, 1)))
+    monitor = TrapMonitor(RULE, 2, 2, step_period=5 * 0.033)
+    loop = GameLoop(
+        StubRobots(poses), controller, lambda dxi, pose: dxi, lambda pose: pose[:2],
+        lambda dxi, x: np.zeros_like(dxi), steps_per_action=5, monitor=monitor,
+    )
+    trace = loop.run(iterations=1000)
+    hold = monitor.hold_steps  # ceil(1 s / 0.165 s) = 7 steps
+    assert hold == 7 and len(trace.command_change) == hold * 5 and loop.robotarium.steps == hold * 5
+    assert trace.poses.shape[0] == hold * 5 + 1 and np.allclose(trace.trapped_at, hold * 5 * 0.033)
+    # one evader out of reach: the game runs all its iterations
+    poses[0, 3] = 0.9
+    trace = GameLoop(
+        StubRobots(poses), controller, lambda dxi, pose: dxi, lambda pose: pose[:2],
+        lambda dxi, x: np.zeros_like(dxi), 5, TrapMonitor(RULE, 2, 2, 5 * 0.033),
+    ).run(iterations=100)
+    assert len(trace.command_change) == 100 and trace.poses.shape[0] == 101
+    assert np.isclose(trace.trapped_at[0], hold * 5 * 0.033) and np.isnan(trace.trapped_at[1])
+
+
+def test_vmas_traps_apply_the_same_rule_to_a_rollout():
+    """One pursuer and one evader: the evader pinned (its action pushes, its position stays)
+    beside the pursuer from step 1 on, on the Robotarium's clock of a real game config."""
+    game = {
+        "n_pursuers": 1,
+        "arena": {"scale": 0.915, "time_dilation": 6.27, "training_bound": 1.0},
+        "steps_per_action": 19,
+        "time_step": 0.033,
+        "trap": {"distance": 0.22, "speed_fraction": 0.25, "hold_time": 1.0},
+        "dynamics": {
+            team: {"u_multiplier": 3.0, "max_speed": 1.0, "mass": 1.0, "drag": 0.25, "dt": 0.1, "substeps": 10}
+            for team in ("pursuer", "evader")
+        },
+    }
+    steps = 6
+    observation = torch.zeros(1, steps, 1, 33)
+    pursuer = observation.clone()
+    pursuer[..., 2:4] = torch.tensor([0.2, 0.0])  # 0.183 m from the evader on the robots
+    evader = observation.clone()
+    evader[0, 0, 0, 2:4] = torch.tensor([-0.3, 0.0])  # step 0: it arrives at the origin
+    evader_next = observation.clone()
+    action = torch.zeros(1, steps, 1, 2)
+    action[..., 0] = 1.0
+    played = TensorDict(
+        {
+            ("pursuer", "observation"): pursuer,
+            ("pursuer", "action"): torch.zeros(1, steps, 1, 2),
+            ("evader", "observation"): evader,
+            ("evader", "action"): action,
+            ("next", "pursuer", "observation"): pursuer.clone(),
+            ("next", "evader", "observation"): evader_next,
+        },
+        batch_size=[1, steps],
+    )
+    times = robotarium.vmas_trap_times(played, game)
+    period = 19 * 0.033  # 0.627 s: 2 steps make 1 s
+    assert times.shape == (1, 1) and times[0, 0] == pytest.approx(3 * period)
 
 
 def test_separate_spreads_overlapping_starts():
@@ -182,7 +319,7 @@ def policy_folder(tmp_path_factory):
 def test_episodes_start_where_play_starts(policy_folder):
     pytest.importorskip("rps")
     loaded = robotarium.load_team_policies(policy_folder)
-    _, starts = robotarium.game_config(loaded, 3, seed=2, steps=5)
+    _, starts = robotarium.game_config(loaded, 3, seed=2, steps=5, safety_radius=0.17)
     task = task_config_registry[TASK].get_task(loaded["pursuer"].task_config)
     env = task.get_env_fun(num_envs=3, continuous_actions=True, seed=2, device="cpu")()
     rollout = env.rollout(max_steps=1, break_when_any_done=False)  # index 0 holds the reset state
@@ -210,7 +347,8 @@ def test_exported_submission_runs_headless_without_torch(policy_folder, tmp_path
     files = sorted(p.name for p in folder.iterdir())
     assert files == ["evader.npz", "game.json", "main.py", "numpy_policy.py", "pursuer.npz"]
     game = strict_json((folder / "game.json").read_text())
-    assert np.array(game["initial_conditions"]).shape == (3, 6) and game["iterations"] == 5 * 30
+    assert np.array(game["initial_conditions"]).shape == (3, 6) and game["iterations"] == 5 * 19
+    assert game["trap"] == {"distance": 0.17 + 0.05, "speed_fraction": 0.25, "hold_time": 1.0}
     done = subprocess.run(
         [sys.executable, "-c", NO_TORCH, "--headless", "--iterations", "35"],
         cwd=folder,
@@ -221,21 +359,56 @@ def test_exported_submission_runs_headless_without_torch(policy_folder, tmp_path
     )
     assert done.returncode == 0, done.stderr
     assert "DEBUG OUTPUT" in done.stdout and done.stdout.strip().endswith("False")
+    assert "evader 2: " in done.stdout and "game over after 35 iterations" in done.stdout
 
 
 def test_run_writes_csv_json_and_figures(policy_folder, tmp_path):
     pytest.importorskip("rps")
-    table = robotarium.run(policy_folder, episodes=2, seed=0, steps=3, out=tmp_path)
-    assert len(table) == 2 and (table["iterations"] == 90).all()
+    table = robotarium.run(policy_folder, episodes=2, seed=0, steps=3, out=tmp_path, safety_radius=0.13)
+    assert len(table) == 2 and (table["iterations"] <= 3 * 19).all()
     saved = pd.read_csv(tmp_path / "episodes.csv")
-    for column in ("vmas_catches", "robotarium_catches", "min_distance_m", "barrier_interventions"):
+    for simulator in ("vmas", "robotarium"):
+        for column in ("trapped", "game_end_s", "trap_s_evader0", "trap_s_evader2"):
+            assert f"{simulator}_{column}" in saved
+    for column in ("vmas_catches", "robotarium_catches", "min_distance_m", "min_pursuer_evader_m", "barrier_interventions"):
         assert column in saved
     assert (saved["min_distance_m"] > 0).all()
     summary = strict_json((tmp_path / "summary.json").read_text())
     assert summary["seed"] == 0 and summary["episodes"] == 2 and summary["versions"]["benchmarl"]
+    assert summary["game"]["barrier"]["safety_radius"] == 0.13 and summary["traps"]["vmas"]["evaders"] == 6
+    assert summary["game"]["physical_radii_m"]["catch"] == pytest.approx(0.125 * 0.935)
     assert "benchmarl_gaingain.transfer.robotarium" in summary["command"]
     for name in ("snapshots.png", "episode0.gif"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_torch_team_policy_plays_the_policys_deterministic_action(tmp_path):
+    experiment = experiment_for(tmp_path, model=MlpConfig.get_from_yaml())
+    folder = export_group_policies(experiment, tmp_path / "policies")["pursuer"].parent
+    loaded = robotarium.load_team_policies(folder)
+    team = robotarium.team_policy(loaded["pursuer"])
+    assert isinstance(team, robotarium.TorchTeamPolicy)
+    obs = random_observations(np.random.default_rng(6), 1, 3)[0]
+    td = TensorDict({("pursuer", "observation"): torch.tensor(obs[None], dtype=torch.float32)}, batch_size=[1])
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        loaded["pursuer"].policy(td)
+    assert np.array_equal(team(obs), td["pursuer", "action"][0].double().numpy())
+    assert team(obs).shape == (3, 2)
+
+
+def test_the_command_writes_one_folder_per_setting_and_a_table(policy_folder, tmp_path, monkeypatch):
+    pytest.importorskip("rps")
+    monkeypatch.setattr(robotarium, "QUICK_STEPS", 2)
+    out = tmp_path / "out"
+    arguments = ["--policies", str(policy_folder), "--safety-radius", "0.17", "0.13", "--quick", "--episodes", "1", "--out", str(out)]
+    robotarium.main(arguments)
+    transfer = pd.read_csv(out / "transfer.csv")
+    assert list(transfer["safety_radius_m"]) == [0.17, 0.13] and (transfer["episodes"] == 1).all()
+    for radius in ("0.17", "0.13"):
+        assert (out / robotarium.setting_folder(policy_folder, float(radius)) / "episodes.csv").exists()
+    with pytest.raises(SystemExit):  # an earlier run's files stay unless --overwrite
+        robotarium.main(arguments)
+    robotarium.main([*arguments, "--overwrite"])
 
 
 def test_without_the_simulator_the_command_says_how_to_install_it(tmp_path, monkeypatch, capsys):
