@@ -6,7 +6,10 @@ numpy_policy.py (the policies' forward pass and the control loop), pursuer.npz a
 (weights), game.json (the arena mapping, the virtual obstacles and the initial conditions).
 Each policy action is held for game["steps_per_action"] iterations; every iteration the
 command goes through rps's barrier certificate (collisions, arena boundary) and its
-near-identity projection to unicycle velocities.
+near-identity projection to unicycle velocities. The game ends when every evader is trapped
+(numpy_policy.TrapRule, with game["trap"]: a pursuer within the trap distance and the evader
+moving at under a fraction of its commanded speed for the hold time) or after the episode;
+each evader's time to trap is printed at the end.
 
     python main.py                          # on the Robotarium, or with the simulator's figure
     python main.py --headless --iterations 50
@@ -31,9 +34,9 @@ def show_game(robots, game):
     for robot, chassis in enumerate(robots.chassis_patches):
         chassis.set_facecolor("#d62728" if robot < game["n_pursuers"] else "#2ca02c")
     arena = ArenaMap.from_config(game["arena"])
-    size = 2 * game["obstacle_radius"] * np.asarray(arena.scale)
+    radius = arena.scale * game["obstacle_radius"]
     for centre in arena.to_physical(np.asarray(game["obstacles"])):
-        robots.axes.add_patch(patches.Ellipse(centre, *size, color="0.2", zorder=0))
+        robots.axes.add_patch(patches.Circle(centre, radius, color="0.2", zorder=0))
 
 
 def main(argv=None):
@@ -45,7 +48,10 @@ def main(argv=None):
     loop = robotarium_loop(game, controller, show_figure=not args.headless)
     if not args.headless:
         show_game(loop.robotarium, game)
-    loop.run(args.iterations or game["iterations"])
+    trace = loop.run(args.iterations or game["iterations"])
+    for evader, seconds in enumerate(trace.trapped_at):
+        print(f"evader {evader}: " + ("free" if np.isnan(seconds) else f"trapped at {seconds:.2f} s"))
+    print(f"game over after {len(trace.command_change)} iterations")
     loop.robotarium.call_at_scripts_end()
 
 

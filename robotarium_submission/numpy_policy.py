@@ -17,13 +17,18 @@ It holds:
 - ``ArenaMap``, ``TeamDynamics`` and ``GameController``: from the physical Robotarium frame to
   the 2 x 2 m training frame and back, and VMAS's point-mass step that turns a policy action
   into the velocity the robot is commanded.
+- ``TrapRule`` and ``TrapMonitor``: the capture robots that the barrier certificate keeps
+  apart can make (a pursuer close and the evader unable to move as commanded), judged after
+  every policy step, in rps and on VMAS rollouts alike.
 - ``GameLoop``: the Robotarium control loop (policy every ``steps_per_action`` iterations,
-  barrier certificate and unicycle projection every iteration).
+  barrier certificate and unicycle projection every iteration), which ends the game when every
+  evader is trapped.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, Mapping, Tuple
@@ -155,34 +160,36 @@ def observations(
 class ArenaMap:
     """Training frame (VMAS, metres, seconds) <-> Robotarium frame.
 
-    Positions: p_physical = scale * p_training, per axis; the training arena is
-    [-training_bound, training_bound]^2. Time: one training second lasts ``time_dilation``
-    physical seconds, so v_physical = scale * v_training / time_dilation.
+    Positions: p_physical = scale * p_training, the same scale on both axes, so that distances
+    (the catch and observation radii, the trap distance) mean the same in every direction; the
+    training arena [-training_bound, training_bound]^2 is centred on the Robotarium's origin.
+    Time: one training second lasts ``time_dilation`` physical seconds, so
+    v_physical = scale * v_training / time_dilation.
     """
 
-    scale: Tuple[float, float]
+    scale: float
     time_dilation: float
     training_bound: float
 
     @classmethod
     def from_config(cls, arena: Mapping) -> "ArenaMap":
-        return cls(tuple(arena["scale"]), arena["time_dilation"], arena["training_bound"])
+        return cls(float(arena["scale"]), arena["time_dilation"], arena["training_bound"])
 
     def to_physical(self, positions: np.ndarray) -> np.ndarray:
-        return positions * np.asarray(self.scale)
+        return positions * self.scale
 
     def to_training(self, positions: np.ndarray) -> np.ndarray:
-        return positions / np.asarray(self.scale)
+        return positions / self.scale
 
     def velocity_to_physical(self, velocities: np.ndarray) -> np.ndarray:
-        return velocities * np.asarray(self.scale) / self.time_dilation
+        return velocities * self.scale / self.time_dilation
 
     def velocity_to_training(self, velocities: np.ndarray) -> np.ndarray:
-        return velocities * self.time_dilation / np.asarray(self.scale)
+        return velocities * self.time_dilation / self.scale
 
-    def half_extent(self) -> np.ndarray:
-        """Half width and height of the training arena on the Robotarium (m)."""
-        return self.to_physical(np.full(2, self.training_bound))
+    def half_extent(self) -> float:
+        """Half the side of the training arena's image on the Robotarium (m)."""
+        return self.training_bound * self.scale
 
 
 @dataclass(frozen=True)
@@ -271,6 +278,66 @@ class GameController:
         return self.arena.velocity_to_physical(self.velocity)
 
 
+@dataclass(frozen=True)
+class TrapRule:
+    """When an evader counts as captured by robots that cannot touch it.
+
+    The barrier certificate keeps robots ``safety_radius`` apart, so the game's 0.125 m catch
+    cannot happen on the Robotarium. An evader is *trapped* once, for the whole
+    ``hold_time`` (physical seconds), some pursuer is within ``distance`` (physical metres,
+    between control points) of it and it moves at less than ``speed_fraction`` of the speed it
+    is commanded: it pushes but cannot get away. The state is sampled at the end of every
+    policy step, in VMAS and in rps alike, so ``hold_time`` is rounded up to whole steps.
+    """
+
+    distance: float
+    speed_fraction: float
+    hold_time: float
+
+    @classmethod
+    def from_config(cls, trap: Mapping) -> "TrapRule":
+        return cls(float(trap["distance"]), float(trap["speed_fraction"]), float(trap["hold_time"]))
+
+
+class TrapMonitor:
+    """Applies a ``TrapRule`` step by step; ``trapped_at`` holds each evader's time to trap
+    (physical seconds from the start; NaN while free), counted once per evader."""
+
+    def __init__(self, rule: TrapRule, n_pursuers: int, n_evaders: int, step_period: float):
+        if step_period <= 0:
+            raise ValueError(f"step_period must be > 0 s; got {step_period}")
+        self.rule, self.n_pursuers, self.step_period = rule, n_pursuers, step_period
+        # The 1e-9 keeps an exact multiple of the period from rounding up one more step.
+        self.hold_steps = max(1, math.ceil(rule.hold_time / step_period - 1e-9))
+        self.streak = np.zeros(n_evaders, dtype=np.int64)
+        self.trapped_at = np.full(n_evaders, np.nan)
+        self.steps = 0
+
+    @classmethod
+    def for_game(cls, game: Mapping, n_robots: int) -> "TrapMonitor":
+        """The monitor of a game config: judged once per policy step, on its physical clock."""
+        n_pursuers = game["n_pursuers"]
+        period = game["steps_per_action"] * game["time_step"]
+        return cls(TrapRule.from_config(game["trap"]), n_pursuers, n_robots - n_pursuers, period)
+
+    def update(self, previous: np.ndarray, current: np.ndarray, commanded: np.ndarray) -> bool:
+        """One policy step: control points [N, 2] at its start and end and the velocity commanded
+        over it [N, 2], all physical (m, m/s), pursuers first. Returns whether every evader is trapped."""
+        self.steps += 1
+        evaders = slice(self.n_pursuers, None)
+        gap = np.linalg.norm(current[evaders, None] - current[None, : self.n_pursuers], axis=-1).min(axis=-1)
+        moved = np.linalg.norm(current[evaders] - previous[evaders], axis=-1) / self.step_period
+        pushed = self.rule.speed_fraction * np.linalg.norm(commanded[evaders], axis=-1)
+        held = (gap <= self.rule.distance) & (moved < pushed)
+        self.streak = np.where(held, self.streak + 1, 0)
+        newly = (self.streak >= self.hold_steps) & np.isnan(self.trapped_at)
+        self.trapped_at[newly] = self.steps * self.step_period
+        return self.game_over()
+
+    def game_over(self) -> bool:
+        return bool((~np.isnan(self.trapped_at)).all())
+
+
 def limit_wheel_speeds(
     dxu: np.ndarray, wheel_radius: float, base_length: float, max_wheel_velocity: float
 ) -> np.ndarray:
@@ -286,13 +353,15 @@ class Trace:
     poses: np.ndarray  # [iterations + 1, 3, N] robot poses, before each iteration and at the end
     points: np.ndarray  # [iterations + 1, 2, N] control points (the holonomic agents)
     command_change: np.ndarray  # [iterations, N] how far the certificate moved each command (m/s)
+    trapped_at: np.ndarray  # [n_evaders] time to trap (s), NaN if never trapped
 
 
 class GameLoop:
     """The Robotarium loop: every ``steps_per_action`` iterations the policies act on the
     control points (the near-identity projection's points); every iteration the held command
     goes through the barrier certificate and the projection to unicycle commands, as on the
-    Robotarium."""
+    Robotarium. At the end of every policy step ``monitor`` judges the traps; the game ends
+    when every evader is trapped or after the given iterations."""
 
     def __init__(
         self,
@@ -302,22 +371,28 @@ class GameLoop:
         uni_to_si: Callable,
         certificate: Callable,
         steps_per_action: int,
+        monitor: TrapMonitor,
     ):
         self.robotarium = robotarium
         self.controller = controller
         self.si_to_uni, self.uni_to_si, self.certificate = si_to_uni, uni_to_si, certificate
         self.steps_per_action = steps_per_action
+        self.monitor = monitor
 
     def run(self, iterations: int) -> Trace:
         r = self.robotarium
         ids = np.arange(r.number_of_robots)
         poses, points, changes = [], [], []
+        step_start = command = None
         for iteration in range(iterations):
             pose = r.get_poses().copy()
             point = self.uni_to_si(pose)
             poses.append(pose)
             points.append(point)
             if iteration % self.steps_per_action == 0:
+                if step_start is not None and self.monitor.update(step_start.T, point.T, command.T):
+                    break
+                step_start = point
                 command = self.controller.command(point.T).T
             # The certificate rescales its input in place.
             certified = self.certificate(command.copy(), point)
@@ -327,8 +402,13 @@ class GameLoop:
             )
             r.set_velocities(ids, dxu)
             r.step()
-        final = r.get_poses().copy()
-        return Trace(np.stack([*poses, final]), np.stack([*points, self.uni_to_si(final)]), np.stack(changes))
+        else:
+            final = r.get_poses().copy()
+            poses.append(final)
+            points.append(self.uni_to_si(final))
+            if len(changes) % self.steps_per_action == 0 and step_start is not None:
+                self.monitor.update(step_start.T, points[-1].T, command.T)
+        return Trace(np.stack(poses), np.stack(points), np.stack(changes), self.monitor.trapped_at.copy())
 
 
 def robotarium_loop(game: Mapping, controller: GameController, show_figure: bool) -> GameLoop:
@@ -350,7 +430,8 @@ def robotarium_loop(game: Mapping, controller: GameController, show_figure: bool
     certificate = create_single_integrator_barrier_certificate_with_boundary(
         boundary_points=np.array(game["boundary_points"], dtype=np.float64), **game["barrier"]
     )
-    return GameLoop(robots, controller, si_to_uni, uni_to_si, certificate, game["steps_per_action"])
+    monitor = TrapMonitor.for_game(game, n_robots=len(game["initial_conditions"][0]))
+    return GameLoop(robots, controller, si_to_uni, uni_to_si, certificate, game["steps_per_action"], monitor)
 
 
 def load_game(folder: Path) -> Tuple[dict, GameController]:
