@@ -3,8 +3,10 @@
 A candidate architecture and a challenged one play the same role against a
 fixed opponent on E episodes that share initial conditions episode by episode,
 so each episode is one paired observation. The per-episode metric is the
-cumulative number of catches; the decision is a one-sided sign test on the
-decisive (non-tied) episodes.
+cumulative number of catches. Two tie rules are reported (``TIE_RULES``): the
+sign test on the decisive (non-tied) episodes, the paper's test as its words
+and its reference (Smeeton's sign test) read, and the stricter all-episodes test
+in which a tie counts as a non-win.
 """
 
 from dataclasses import asdict, dataclass
@@ -19,6 +21,11 @@ from statsmodels.stats.proportion import proportion_confint
 
 ROLES = ("pursuer", "evader")
 CONFIDENCE = 0.95
+# How each test treats tied episodes; printed beside every table and figure.
+TIE_RULES = {
+    "decisive": "ties excluded: H0 P(win | decisive episode) <= 0.5 on wins of wins + losses (sign test; the paper's)",
+    "all_episodes": "ties as non-wins: H0 P(win) <= 0.5 on wins of all episodes",
+}
 
 
 def _check_positions(name, pos):
@@ -110,13 +117,14 @@ def paired_outcomes(candidate_metric, challenged_metric, role):
 
 @dataclass(frozen=True)
 class PairedTestResult:
-    """Outcome of the one-sided sign test.
+    """Outcome of the one-sided paired tests under both ``TIE_RULES``.
 
-    ``n = wins + losses`` counts decisive episodes only; ``ties`` is kept for
-    reporting. ``[ci_low, ci_high]`` is the ``1 - alpha`` Wilson interval of
-    ``win_rate``. When ``n == 0`` there is no evidence either way:
-    ``win_rate``, ``ci_low`` and ``ci_high`` are nan, ``p_value`` is 1.0 and
-    ``rejected`` is False.
+    ``n = wins + losses`` counts decisive episodes only; ``[ci_low, ci_high]`` is
+    the ``1 - alpha`` Wilson interval of ``win_rate = wins / n``. The
+    ``all_episodes_*`` fields are the same test with ties as non-wins:
+    ``wins / (wins + losses + ties)``. When a test has no episode there is no
+    evidence either way: its rate and interval are nan, its p-value 1.0 and it
+    does not reject.
     """
 
     wins: int
@@ -129,6 +137,11 @@ class PairedTestResult:
     p_value: float
     rejected: bool
     alpha: float
+    all_episodes_win_rate: float
+    all_episodes_ci_low: float
+    all_episodes_ci_high: float
+    all_episodes_p_value: float
+    all_episodes_rejected: bool
 
     def to_dict(self):
         return asdict(self)
@@ -149,13 +162,24 @@ def wilson_interval(successes: int, n: int, alpha: float = 0.05) -> Tuple[float,
     return min(max(float(low), 0.0), estimate), max(min(float(high), 1.0), estimate)
 
 
-def sign_test(wins, losses, alpha=0.05, ties=0):
-    """One-sided exact sign test that the candidate wins more than it loses.
+def _binomial_test(wins: int, n: int, alpha: float) -> Tuple[float, float, float, float, bool]:
+    """(rate, ci_low, ci_high, p_value, rejected) of H0 P(win) <= 0.5 on ``wins`` of ``n``."""
+    if n == 0:
+        # binomtest rejects n == 0; with no episode H0 cannot be rejected.
+        return math.nan, math.nan, math.nan, 1.0, False
+    p_value = float(binomtest(wins, n, 0.5, alternative="greater").pvalue)
+    return (wins / n, *wilson_interval(wins, n, alpha=alpha), p_value, bool(p_value <= alpha))
 
-    H0: P(win | decisive episode) <= 0.5 against H1: > 0.5, evaluated with an
-    exact binomial upper tail on ``wins`` out of ``n = wins + losses``. H0 is
-    rejected when ``p_value <= alpha``. ``ties`` is only recorded: tied
-    episodes carry no information about which architecture is better.
+
+def sign_test(wins, losses, alpha=0.05, ties=0):
+    """One-sided exact tests that the candidate wins more than it loses.
+
+    Decisive rule: H0 P(win | decisive episode) <= 0.5 against H1: > 0.5, an
+    exact binomial upper tail on ``wins`` out of ``n = wins + losses`` (the sign
+    test: tied episodes carry no information about which architecture is
+    better). All-episodes rule: the same on ``wins`` out of
+    ``wins + losses + ties``, a tie counting as a non-win. H0 is rejected when
+    the p-value is <= ``alpha``.
     """
     wins = _check_count("wins", wins)
     losses = _check_count("losses", losses)
@@ -163,24 +187,24 @@ def sign_test(wins, losses, alpha=0.05, ties=0):
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
     n = wins + losses
-    if n == 0:
-        # binomtest rejects n == 0; with no decisive episode H0 cannot be rejected.
-        return PairedTestResult(
-            wins, losses, ties, 0, math.nan, math.nan, math.nan, 1.0, False, alpha
-        )
-    p_value = float(binomtest(wins, n, 0.5, alternative="greater").pvalue)
-    ci_low, ci_high = wilson_interval(wins, n, alpha=alpha)
+    win_rate, ci_low, ci_high, p_value, rejected = _binomial_test(wins, n, alpha)
+    all_rate, all_low, all_high, all_p, all_rejected = _binomial_test(wins, n + ties, alpha)
     return PairedTestResult(
         wins=wins,
         losses=losses,
         ties=ties,
         n=n,
-        win_rate=wins / n,
+        win_rate=win_rate,
         ci_low=ci_low,
         ci_high=ci_high,
         p_value=p_value,
-        rejected=bool(p_value <= alpha),
+        rejected=rejected,
         alpha=alpha,
+        all_episodes_win_rate=all_rate,
+        all_episodes_ci_low=all_low,
+        all_episodes_ci_high=all_high,
+        all_episodes_p_value=all_p,
+        all_episodes_rejected=all_rejected,
     )
 
 

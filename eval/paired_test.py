@@ -10,9 +10,11 @@
 A candidate (ours) and a challenged architecture play the same role against the same fixed
 opponents on E episodes with identical initial conditions. Per episode a pursuer wins with more
 cumulative catches, an evader with fewer; in the perimeter game an attacker team wins with more
-breaches, a defence-side team with fewer (``benchmarl_gaingain/evaluation.py``); ties are left
-out. H0 "the candidate does not win more than it loses" is tested one-sided
-(scipy.stats.binomtest), with a Wilson interval on the win rate. ``--all`` runs, for every role,
+breaches, a defence-side team with fewer (``benchmarl_gaingain/evaluation.py``). H0 "the
+candidate does not win more than it loses" is tested one-sided (scipy.stats.binomtest), with a
+Wilson interval on the win rate, under both tie rules (``stats.TIE_RULES``): ties excluded (the
+sign test on decisive episodes, the paper's) and ties as non-wins (wins of all episodes); every
+table has both, every figure shows both and prints the rules. ``--all`` runs, for every role,
 ours against each challenged architecture with the other roles played by each architecture, and
 writes paired_tests.csv, paired_tests.json and paired_tests.png. A folder inside ./policies/
 writes under results/simple_tag/<its path below policies/> (policies/mappo ->
@@ -58,6 +60,7 @@ from tqdm import tqdm  # noqa: E402
 from benchmarl_gaingain.evaluation import compare_role, compare_to_reference, game_of, game_roles, load_policy_folder, RANDOM_OPPONENTS_SEED_OFFSET  # noqa: E402
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, json_safe, OutputExistsError, write_json  # noqa: E402
 from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, random_teams, sampled_like, untrained_like  # noqa: E402
+from benchmarl_gaingain.stats import TIE_RULES  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
@@ -160,6 +163,8 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
             "episodes": episodes,
             "seed": seed,
             "rejected": int(table["rejected"].sum()),
+            "rejected_all_episodes": int(table["all_episodes_rejected"].sum()),
+            "tie_rules": {"rejected": TIE_RULES["decisive"], "rejected_all_episodes": TIE_RULES["all_episodes"]},
             "comparisons": len(table),
             "versions": package_versions(),
         },
@@ -222,54 +227,75 @@ def run_against_random(
     return run_against_baseline(folder, episodes, seed, out, "random", policies, opponents)
 
 
+# The two tie rules in figures: (column prefix, bar colour, legend text).
+RULE_STYLES = (("", "tab:blue", TIE_RULES["decisive"]), ("all_episodes_", "tab:orange", TIE_RULES["all_episodes"]))
+
+
 def plot(table: pd.DataFrame, path: Path, title: str) -> None:
     roles = list(dict.fromkeys(table["role"]))  # in the order the comparisons ran
-    fig, axes = plt.subplots(1, len(roles), figsize=(5.5 * len(roles), 4), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(roles), figsize=(5.5 * len(roles), 4.4), sharey=True, squeeze=False)
+    width = 0.4
     for ax, role in zip(axes[0], roles):
         part = table[table["role"] == role].reset_index(drop=True)
         labels = [f"vs {LABELS.get(c, c)}\nopp. {LABELS.get(o, o)}" for c, o in zip(part["challenged"], part["opponent"])]
-        rate = part["win_rate"]
-        errors = [(rate - part["ci_low"]).clip(lower=0), (part["ci_high"] - rate).clip(lower=0)]
-        ax.bar(range(len(part)), rate, yerr=errors, capsize=4, color="tab:blue")
-        for x, (r, high, rejected) in enumerate(zip(rate, part["ci_high"], part["rejected"])):
-            if rejected:
-                ax.text(x, high + 0.02, "*", ha="center", fontsize=16)
+        for offset, (prefix, colour, rule) in zip((-width / 2, width / 2), RULE_STYLES):
+            rate = part[f"{prefix}win_rate"]
+            errors = [(rate - part[f"{prefix}ci_low"]).clip(lower=0), (part[f"{prefix}ci_high"] - rate).clip(lower=0)]
+            x = [i + offset for i in range(len(part))]
+            ax.bar(x, rate, width=width, yerr=errors, capsize=3, color=colour, label=rule)
+            for xi, high, rejected in zip(x, part[f"{prefix}ci_high"], part[f"{prefix}rejected"]):
+                if rejected:
+                    ax.text(xi, high + 0.02, "*", ha="center", fontsize=14)
         ax.axhline(0.5, color="grey", linestyle="--", linewidth=1)
         ax.set_xticks(range(len(part)), labels, fontsize=8)
         ax.set_ylim(0, 1.1)
         ax.set_title(f"ours as {role}")
     axes[0, 0].set_ylabel("win rate of ours (95% Wilson CI); * p < 0.05")
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncol=1, fontsize=7, frameon=False)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     with atomic_path(path) as partial:
         fig.savefig(partial, dpi=120)
     plt.close(fig)
 
 
-def cell_labels(rates: pd.DataFrame, rejected: pd.DataFrame) -> Dict[Tuple[int, int], str]:
-    """"0.83*" per (row, column) of a win-rate pivot that has a test; opponents a policy did not
-    meet (with --reference-opponents own, every other architecture's) stay blank."""
+def cell_labels(table: pd.DataFrame) -> Dict[Tuple[int, int], str]:
+    """"0.83*" over "(0.61)" per (row, column) of the (role, candidate) x opponent grid of a
+    reference table: the win rate with ties excluded, then with ties as non-wins, each starred
+    where it rejects H0; opponents a policy did not meet (with --reference-opponents own, every
+    other architecture's) stay blank."""
+    def grid(column):
+        return table.pivot_table(index=["role", "candidate"], columns="opponent", values=column, sort=False, dropna=False)
+
+    rates, rejected = grid("win_rate"), grid("rejected")
+    all_rates, all_rejected = grid("all_episodes_win_rate"), grid("all_episodes_rejected")
+    def label(frame, stars, row, column):  # no decisive episode: no decisive rate
+        value = frame.iat[row, column]
+        return ("n/a" if pd.isna(value) else f"{value:.2f}") + ("*" if stars.iat[row, column] == 1 else "")
+
     return {
-        (row, column): f"{rates.iat[row, column]:.2f}{'*' if rejected.iat[row, column] == 1 else ''}"
+        (row, column): f"{label(rates, rejected, row, column)}\n({label(all_rates, all_rejected, row, column)})"
         for row in range(rates.shape[0])
         for column in range(rates.shape[1])
-        if pd.notna(rates.iat[row, column])
+        if pd.notna(all_rates.iat[row, column])
     }
 
 
 def plot_reference(table: pd.DataFrame, path: Path, title: str) -> None:
     """Win rate of each trained policy (row) over its reference player, per fixed opponent (column)."""
-    rates = table.pivot_table(index=["role", "candidate"], columns="opponent", values="win_rate", sort=False)
-    rejected = table.pivot_table(index=["role", "candidate"], columns="opponent", values="rejected", sort=False)
-    fig, ax = plt.subplots(figsize=(1.3 * rates.shape[1] + 3.5, 0.5 * rates.shape[0] + 1.8))
+    rates = table.pivot_table(index=["role", "candidate"], columns="opponent", values="win_rate", sort=False, dropna=False)
+    fig, ax = plt.subplots(figsize=(1.3 * rates.shape[1] + 3.5, 0.6 * rates.shape[0] + 2.2))
     image = ax.imshow(rates.to_numpy(dtype=float), cmap="RdBu", vmin=0, vmax=1, aspect="auto")
-    for (row, column), label in cell_labels(rates, rejected).items():
-        ax.text(column, row, label, ha="center", va="center", fontsize=9)
+    for (row, column), label in cell_labels(table).items():
+        ax.text(column, row, label, ha="center", va="center", fontsize=8)
     ax.set_xticks(range(rates.shape[1]), [f"opp.\n{LABELS.get(c, c)}" for c in rates.columns], fontsize=8)
     ax.set_yticks(range(rates.shape[0]), [f"{LABELS.get(c, c)} {role}" for role, c in rates.index], fontsize=8)
-    fig.colorbar(image, ax=ax, label="win rate of the trained policy; * p < 0.05")
+    fig.colorbar(image, ax=ax, label="win rate of the trained policy, ties excluded; * p < 0.05")
     ax.set_title(title, fontsize=10)
-    fig.tight_layout()
+    fig.text(
+        0.01, 0.01, f"top: {TIE_RULES['decisive']}\n(bottom): {TIE_RULES['all_episodes']}", fontsize=6, va="bottom"
+    )
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     with atomic_path(path) as partial:
         fig.savefig(partial, dpi=120)
     plt.close(fig)
@@ -362,15 +388,18 @@ def main() -> None:
         parser.error(str(error))
     for folder, (policies, out) in plan.items():
         table = run_all(folder, args.episodes, args.seed, out, policies)
-        print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "ci_low", "ci_high", "p_value", "rejected"]].to_string(index=False))
-        print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected")
+        print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "p_value", "rejected",
+                     "all_episodes_win_rate", "all_episodes_p_value", "all_episodes_rejected"]].to_string(index=False))
+        print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected ({TIE_RULES['decisive']}); "
+              f"{int(table['all_episodes_rejected'].sum())} of {len(table)} ({TIE_RULES['all_episodes']})")
         metric = game_of(folder_task(policies)).metric_name
         means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]
         for baseline in baselines:
             against = run_against_baseline(
                 folder, args.episodes, args.seed, out, baseline, policies, args.reference_opponents
             )
-            print(against[["role", "candidate", "challenged", "opponent", *means, "win_rate", "p_value", "rejected"]].to_string(index=False))
+            print(against[["role", "candidate", "challenged", "opponent", *means, "win_rate", "rejected",
+                           "all_episodes_win_rate", "all_episodes_rejected"]].to_string(index=False))
 
 
 if __name__ == "__main__":

@@ -294,10 +294,11 @@ def test_policies_of_another_algorithm_are_refused(policy_folder, tmp_path):
 def test_heatmap_cells_of_opponents_a_policy_did_not_meet_stay_blank():
     paired_test = load_script()
     # --reference-opponents own: each policy meets its own architecture's opponent only
+    # both tie rules in each cell; every episode of the third pair tied: no decisive rate
     table = pd.DataFrame(
-        {"role": ["evader", "evader"], "candidate": ["mlp", "radius_gnn"], "opponent": ["mlp", "radius_gnn"],
-         "win_rate": [0.654, 0.07], "rejected": [True, False]}
+        {"role": ["evader"] * 3, "candidate": ["mlp", "radius_gnn", "attention_gain"],
+         "opponent": ["mlp", "radius_gnn", "attention_gain"],
+         "win_rate": [0.654, 0.07, float("nan")], "rejected": [True, False, False],
+         "all_episodes_win_rate": [0.604, 0.05, 0.0], "all_episodes_rejected": [True, False, False]}
     )
-    rates = table.pivot_table(index=["role", "candidate"], columns="opponent", values="win_rate", sort=False)
-    rejected = table.pivot_table(index=["role", "candidate"], columns="opponent", values="rejected", sort=False)
-    assert paired_test.cell_labels(rates, rejected) == {(0, 0): "0.65*", (1, 1): "0.07"}
+    assert paired_test.cell_labels(table) == {(0, 0): "0.65*\n(0.60*)", (1, 1): "0.07\n(0.05)", (2, 2): "n/a\n(0.00)"}

@@ -411,6 +411,18 @@ def test_the_command_writes_one_folder_per_setting_and_a_table(policy_folder, tm
     robotarium.main([*arguments, "--overwrite"])
 
 
+def test_two_settings_that_would_share_a_folder_are_refused(tmp_path, capsys):
+    twins = [tmp_path / "a" / "mappo" / "mlp", tmp_path / "b" / "mappo" / "mlp"]
+    for arguments in (
+        ["--policies", str(twins[0]), "--safety-radius", "0.17", "0.17"],
+        ["--policies", *map(str, twins)],
+    ):
+        with pytest.raises(SystemExit):
+            robotarium.main([*arguments, "--out", str(tmp_path / "out")])
+        assert "two settings would write the same folder mappo_mlp/safety_0.17" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_without_the_simulator_the_command_says_how_to_install_it(tmp_path, monkeypatch, capsys):
     for module in ("rps", "rps.robotarium", "cvxopt"):
         monkeypatch.setitem(sys.modules, module, None)  # their import fails with ModuleNotFoundError

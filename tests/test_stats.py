@@ -217,8 +217,32 @@ def test_result_is_frozen_and_to_dict():
     row = res.to_dict()
     assert list(row) == [
         "wins", "losses", "ties", "n", "win_rate", "ci_low", "ci_high", "p_value", "rejected", "alpha",
+        "all_episodes_win_rate", "all_episodes_ci_low", "all_episodes_ci_high", "all_episodes_p_value",
+        "all_episodes_rejected",
     ]
     assert row["wins"] == 8 and row["ties"] == 1 and row["n"] == 10 and row["alpha"] == 0.05
+
+
+def test_ties_as_non_wins_can_keep_a_decisive_rejection_from_standing():
+    # 60 wins, 40 losses, 20 ties: 60 of 100 decisive rejects (p = 0.028), 60 of 120 does not
+    res = sign_test(60, 40, ties=20)
+    assert res.rejected and res.p_value == pytest.approx(upper_tail_by_hand(60, 100), rel=1e-9)
+    assert res.all_episodes_win_rate == 0.5
+    assert res.all_episodes_p_value == pytest.approx(upper_tail_by_hand(60, 120), rel=1e-9)
+    assert res.all_episodes_p_value > 0.5 and not res.all_episodes_rejected
+    lo, hi = wilson_by_hand(60, 120)
+    assert (res.all_episodes_ci_low, res.all_episodes_ci_high) == pytest.approx((lo, hi), rel=1e-9)
+    # without ties both rules are one test
+    same = sign_test(60, 40)
+    assert (same.all_episodes_win_rate, same.all_episodes_p_value) == (same.win_rate, same.p_value)
+
+
+def test_all_ties_leave_a_rate_only_under_the_all_episodes_rule():
+    res = sign_test(0, 0, ties=7)
+    assert math.isnan(res.win_rate) and res.all_episodes_win_rate == 0.0
+    assert res.all_episodes_p_value == 1.0 and not res.all_episodes_rejected
+    empty = sign_test(0, 0)
+    assert math.isnan(empty.all_episodes_win_rate) and empty.all_episodes_p_value == 1.0
 
 
 # --- composition ---------------------------------------------------------------

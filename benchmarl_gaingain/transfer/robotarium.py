@@ -711,14 +711,18 @@ def main(argv=None) -> None:
         parser.error("--export writes one submission: give one --policies folder and one --safety-radius")
     out = args.export or args.out or default_out(args.quick)
     settings = [(folder, radius) for folder in args.policies for radius in args.safety_radius]
+    destinations = [setting_folder(folder.resolve(), radius) for folder, radius in settings]
+    repeated = sorted({str(d) for d in destinations if destinations.count(d) > 1})
+    if args.export is None and repeated:
+        parser.error(f"two settings would write the same folder {', '.join(repeated)}: give each policy folder and radius once")
     try:
         require_simulator()
         if args.export is not None:
             claim_output_dir(out, args.overwrite, SUBMISSION_FILES)
         else:
             claim_output_dir(out, args.overwrite, TABLE_FILES)
-            for folder, radius in settings:
-                claim_output_dir(out / setting_folder(folder, radius), args.overwrite, RESULT_FILES)
+            for destination in destinations:
+                claim_output_dir(out / destination, args.overwrite, RESULT_FILES)
     except (ModuleNotFoundError, OutputExistsError) as error:
         parser.error(str(error))
     if args.export is not None:
@@ -728,8 +732,8 @@ def main(argv=None) -> None:
     arguments = argv if argv is not None else sys.argv[1:]
     command = " ".join(["python -m", __spec__.name if __spec__ else __name__, *arguments])
     rows = []
-    for folder, radius in settings:
-        table = run(folder, episodes, args.seed, QUICK_STEPS if args.quick else None, out / setting_folder(folder, radius), command, radius)
+    for (folder, radius), destination in zip(settings, destinations):
+        table = run(folder, episodes, args.seed, QUICK_STEPS if args.quick else None, out / destination, command, radius)
         rows.append(transfer_row(folder, radius, table))
     transfer = pd.DataFrame(rows)
     with atomic_path(out / "transfer.csv") as partial:

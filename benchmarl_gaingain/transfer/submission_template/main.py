@@ -9,7 +9,8 @@ command goes through rps's barrier certificate (collisions, arena boundary) and 
 near-identity projection to unicycle velocities. The game ends when every evader is trapped
 (numpy_policy.TrapRule, with game["trap"]: a pursuer within the trap distance and the evader
 moving at under a fraction of its commanded speed for the hold time) or after the episode;
-each evader's time to trap is printed at the end.
+each evader's time to trap is printed at the end. Traps are judged at the end of each policy
+step, so a run cut short by --iterations leaves its last partial step unjudged.
 
     python main.py                          # on the Robotarium, or with the simulator's figure
     python main.py --headless --iterations 50
