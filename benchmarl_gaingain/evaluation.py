@@ -36,7 +36,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from benchmarl_gaingain.policy_io import load_group_policy, LoadedPolicy, RESTARTABLE_PLAYERS
+from benchmarl_gaingain.policy_io import FULL_OBSERVATION_OPTION, load_group_policy, LoadedPolicy, RESTARTABLE_PLAYERS
 from benchmarl_gaingain.stats import cumulative_catches, paired_test, PairedTestResult, ROLES
 from benchmarl_gaingain.tasks.perimeter_defence import roles_of, TASK_NAME as PERIMETER_TASK
 
@@ -150,9 +150,21 @@ def rollout(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> Tensor
     return rollout_steps(players, episodes, seed)["next"]  # the states after each step, which the metrics count on
 
 
+def game_config(players: Sequence[LoadedPolicy]) -> Dict:
+    """The task config of a game between ``players`` (the first's), observed by each group as
+    its player was trained: the full-observation teams are the groups whose player had them."""
+    config = dict(players[0].task_config)
+    full = [p.group for p in players if p.group in (p.task_config.get(FULL_OBSERVATION_OPTION) or ())]
+    if full or FULL_OBSERVATION_OPTION in config:
+        config[FULL_OBSERVATION_OPTION] = full
+    return config
+
+
 def rollout_steps(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> TensorDictBase:
     """``rollout``'s whole tensordict, [episodes, steps]: each step's observations and actions,
-    and under "next" the states after it."""
+    and under "next" the states after it. Players trained with different
+    ``FULL_OBSERVATION_OPTION`` values play one game, each group observing as its player was
+    trained; any other difference between their task configs is refused."""
     first = players[0]
     for player in players[1:]:
         if player.task_name != first.task_name:
@@ -161,14 +173,14 @@ def rollout_steps(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> 
             )
         differing = sorted(
             key for key in {*first.task_config, *player.task_config}
-            if first.task_config.get(key) != player.task_config.get(key)
+            if key != FULL_OBSERVATION_OPTION and first.task_config.get(key) != player.task_config.get(key)
         )
         if differing:
             raise ValueError(
                 f"{first.source} and {player.source} were trained on different {first.task_name!r} games: "
                 f"{ {key: (first.task_config.get(key), player.task_config.get(key)) for key in differing} }"
             )
-    task = task_config_registry[first.task_name].get_task(first.task_config)
+    task = task_config_registry[first.task_name].get_task(game_config(players))
     env = task.get_env_fun(num_envs=episodes, continuous_actions=True, seed=seed, device="cpu")()
     by_group = {player.group: player for player in players}
     groups = list(task.group_map(env))

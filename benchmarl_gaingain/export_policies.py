@@ -50,10 +50,10 @@ from benchmarl_gaingain.evaluation import compare_to_reference, game_roles, RAND
 from benchmarl_gaingain.output_files import atomic_paths, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.policy_io import (
     algorithm_name,
+    architecture_name,
     export_group_policies,
     load_group_policy,
     LoadedPolicy,
-    model_name,
     random_like,
     random_teams,
     read_checkpoint,
@@ -172,7 +172,7 @@ def checkpoint_teams(checkpoint: Path) -> Teams:
 
 
 def policy_folder(out: Path, experiment: Experiment) -> Path:
-    return out / algorithm_name(experiment.algorithm_config) / model_name(experiment.model_config)
+    return out / algorithm_name(experiment.algorithm_config) / architecture_name(experiment.model_config, experiment.task.config)
 
 
 def plan_exports(runs: Dict[Path, List[Path]], out: Path, select: str, overwrite: bool) -> Dict[Path, Path]:

@@ -107,6 +107,17 @@ def model_name(model_config) -> str:
     return type(model_config).__name__
 
 
+# A task option listing the teams that observe every agent (tasks/simple_tag_3v3.py); a model
+# trained with it is another architecture, "<model>_global" (the paper's centralized MLP).
+FULL_OBSERVATION_OPTION = "full_observation_teams"
+
+
+def architecture_name(model_config, task_config: Dict[str, Any]) -> str:
+    """The architecture a policy is filed and reported under: the model's registry name, with
+    "_global" when its task let some team observe every agent."""
+    return model_name(model_config) + ("_global" if task_config.get(FULL_OBSERVATION_OPTION) else "")
+
+
 def task_name(experiment: Experiment) -> str:
     return f"{type(experiment.task).env_name()}/{experiment.task.name.lower()}"
 
@@ -179,7 +190,7 @@ class LoadedPolicy:
     task_name: str
     task_config: Dict[str, Any]
     algorithm: str
-    model_name: str
+    model_name: str  # the architecture: architecture_name(model config, task config)
     frames: int
     policy: TensorDictModuleBase  # BenchMARL's collection policy of the group
     experiment: Experiment  # the rebuilt experiment: its env specs, group map, seed
@@ -303,7 +314,7 @@ def load_group_policy(
         task_name=meta["task_name"],
         task_config=task_config,
         algorithm=algorithm_name(meta["algorithm_config"]),
-        model_name=model_name(meta["model_config"]),
+        model_name=architecture_name(meta["model_config"], meta["task_config"]),
         frames=meta["frames"],
         policy=policy,
         experiment=experiment,

@@ -65,7 +65,10 @@ from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
 CHALLENGED = ("mlp", "radius_gnn")
-LABELS = {"attention_gain": "ours", "mlp": "MLP", "radius_gnn": "GNN", "gnn": "GNN"}
+# Played when its folder exists: the paper's centralized MLP (task option full_observation_teams),
+# then the headline MLP, the local MLP an extra row.
+GLOBAL_MLP = "mlp_global"
+LABELS = {"attention_gain": "ours", "mlp": "MLP", "mlp_global": "MLP (global)", "radius_gnn": "GNN", "gnn": "GNN"}
 POLICIES = Path("policies")  # the folders with a default output folder lie inside it
 # Tasks whose --all tables go next to their experiment's results when --out is not given:
 # policies/<path> -> results/<path> (policies/perimeter -> results/perimeter).
@@ -86,13 +89,26 @@ def load_folder(folder: Path) -> dict:
     """Every policy under ``folder/<architecture>/`` (checked against its place by
     ``evaluation.load_policy_folder``), keyed by (architecture, role)."""
     policies = {}
-    for (architecture, group), policy in load_policy_folder(folder, (CANDIDATE, *CHALLENGED)).items():
+    optional = (GLOBAL_MLP,) if (Path(folder) / GLOBAL_MLP).is_dir() else ()
+    for (architecture, group), policy in load_policy_folder(folder, (CANDIDATE, *optional, *CHALLENGED)).items():
         role_of = {role_group: role for role, role_group in game_roles(policy).items()}
         policies[architecture, role_of[group]] = policy
-    for key in itertools.product((CANDIDATE, *CHALLENGED), folder_roles(policies)):
+    for key in itertools.product(architectures(policies), folder_roles(policies)):
         if key not in policies:
             raise FileNotFoundError(f"{folder / key[0]} has no {key[1]} policy")
     return policies
+
+
+def architectures(policies: dict) -> tuple:
+    """Ours, then the challenged architectures the folder holds: (mlp_global,) mlp, radius_gnn."""
+    present = {architecture for architecture, _ in policies}
+    return (CANDIDATE, *(a for a in (GLOBAL_MLP, *CHALLENGED) if a in present or a in CHALLENGED))
+
+
+def headline_architectures(policies: dict) -> tuple:
+    """The paper's three: ours, its MLP (the global one when the folder has it) and the GNN."""
+    mlp = GLOBAL_MLP if any(architecture == GLOBAL_MLP for architecture, _ in policies) else "mlp"
+    return CANDIDATE, mlp, "radius_gnn"
 
 
 def folder_roles(policies: dict) -> list:
@@ -138,7 +154,9 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
     """Every comparison of the folder's policies (``load_folder(folder)`` unless given)."""
     policies = policies or load_folder(folder)
     rows = []
-    plan = list(itertools.product(folder_roles(policies), (CANDIDATE, *CHALLENGED), CHALLENGED))
+    everyone = architectures(policies)
+    plan = list(itertools.product(folder_roles(policies), everyone, everyone[1:]))
+    headline = headline_architectures(policies)
     for role, opponent_arch, challenged_arch in tqdm(plan, desc=f"paired tests {folder}"):
         candidate, challenged = policies[CANDIDATE, role], policies[challenged_arch, role]
         opponents = fixed_teams(policies, opponent_arch, role)
@@ -147,6 +165,8 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
         rows.append(
             {
                 **comparison.to_row(),
+                # the paper's 12: challenged and opponents among its three architectures
+                "headline": challenged_arch in headline and opponent_arch in headline,
                 "seconds": time.perf_counter() - started,
                 "candidate_frames": candidate.frames,
                 "challenged_frames": challenged.frames,
@@ -164,6 +184,10 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
             "seed": seed,
             "rejected": int(table["rejected"].sum()),
             "rejected_all_episodes": int(table["all_episodes_rejected"].sum()),
+            "headline_architectures": list(headline),
+            "headline_comparisons": int(table["headline"].sum()),
+            "headline_rejected": int(table.loc[table["headline"], "rejected"].sum()),
+            "headline_rejected_all_episodes": int(table.loc[table["headline"], "all_episodes_rejected"].sum()),
             "tie_rules": {"rejected": TIE_RULES["decisive"], "rejected_all_episodes": TIE_RULES["all_episodes"]},
             "comparisons": len(table),
             "versions": package_versions(),
@@ -180,7 +204,7 @@ def reference_opponents(policies: dict, architecture: str, role: str, which: str
         raise ValueError(f"reference opponents must be one of {REFERENCE_OPPONENTS}, got {which!r}")
     if which == "own":
         return [fixed_teams(policies, architecture, role)]
-    trained = [fixed_teams(policies, other, role) for other in (CANDIDATE, *CHALLENGED)]
+    trained = [fixed_teams(policies, other, role) for other in architectures(policies)]
     return [*trained, random_teams(trained[0], seed)]
 
 
@@ -390,8 +414,10 @@ def main() -> None:
         table = run_all(folder, args.episodes, args.seed, out, policies)
         print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "p_value", "rejected",
                      "all_episodes_win_rate", "all_episodes_p_value", "all_episodes_rejected"]].to_string(index=False))
-        print(f"{folder}: {int(table['rejected'].sum())} of {len(table)} nulls rejected ({TIE_RULES['decisive']}); "
-              f"{int(table['all_episodes_rejected'].sum())} of {len(table)} ({TIE_RULES['all_episodes']})")
+        for name, part in (("all comparisons", table), ("the paper's 12", table[table["headline"]])):
+            print(f"{folder}, {name}: {int(part['rejected'].sum())} of {len(part)} nulls rejected "
+                  f"({TIE_RULES['decisive']}); {int(part['all_episodes_rejected'].sum())} of {len(part)} "
+                  f"({TIE_RULES['all_episodes']})")
         metric = game_of(folder_task(policies)).metric_name
         means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]
         for baseline in baselines:

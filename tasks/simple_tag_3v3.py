@@ -36,7 +36,16 @@ Observation of every agent (pursuer or evader), one flat vector of size
     [+4]         visibility flag: 1.0 iff ||relative position|| <= observation_radius (1 m)
 
 Entries of an agent farther than ``observation_radius`` are all zero, flag included, so every
-architecture gets the same local information. Obstacles are always observed. For pursuer_0 the
+architecture gets the same local information. Obstacles are always observed.
+
+``full_observation_teams`` (default none) lists teams whose agents see every agent, however
+far: the same 33 entries, with the radius lifted (flags 1 for everyone in play). This is the
+paper's centralized MLP baseline ("it collects the observations of all agents of all teams"):
+every agent's position, and every evader's velocity, relative to the observer; pursuers'
+velocities stay unobserved as in the local game. It changes only what a team observes, so
+policies trained with and without it play one game (``evaluation.rollout`` gives each group
+the observation it was trained on), and a policy trained with it is the architecture
+``<model>_global`` (``policy_io.architecture_name``). For pursuer_0 the
 other-agent blocks are pursuer_1, pursuer_2, evader_0, evader_1, evader_2 (starting at indices 8,
 13, 18, 23, 28); for evader_0 they are pursuer_0, pursuer_1, pursuer_2, evader_1, evader_2.
 
@@ -97,6 +106,7 @@ class SimpleTag3v3Scenario(SimpleTagScenario):
         catch_radius: float = 0.125,
         link_failure_probability: float = 0.0,
         team_changes: Optional[Mapping[str, Sequence[Sequence[int]]]] = None,
+        full_observation_teams: Sequence[str] = (),
         **kwargs,
     ):
         fixed = sorted(set(kwargs) & set(_OBSERVATION_OPTIONS))
@@ -110,8 +120,12 @@ class SimpleTag3v3Scenario(SimpleTagScenario):
                 f"simple_tag_3v3 radii must be > 0; got catch_radius={catch_radius}, "
                 f"observation_radius={observation_radius}, obstacle_radius={obstacle_radius}"
             )
+        unknown = sorted(set(full_observation_teams) - set(TEAMS))
+        if unknown:
+            raise ValueError(f"simple_tag_3v3 full_observation_teams: unknown teams {unknown}; the teams are {TEAMS}")
         self.observation_radius = observation_radius
         self.catch_radius = catch_radius
+        self.full_observation_teams = frozenset(full_observation_teams)
         # simple_tag's own landmarks have a fixed radius; the obstacles are added below instead.
         world = super().make_world(
             batch_dim,
@@ -171,6 +185,8 @@ class SimpleTag3v3Scenario(SimpleTagScenario):
             dim=-2,
         )
         in_range = torch.linalg.vector_norm(relative, dim=-1) <= self.observation_radius
+        if TEAMS[0 if agent.adversary else 1] in self.full_observation_teams:
+            in_range = torch.ones_like(in_range)
         visible = (in_range & self.disruptions.sees(agent, others)).unsqueeze(-1)
         block = torch.cat([relative, velocity, torch.ones_like(relative[..., :1])], dim=-1)
         seen = torch.where(visible, block, 0.0)

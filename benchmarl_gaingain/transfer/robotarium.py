@@ -96,7 +96,7 @@ from tqdm import tqdm
 from benchmarl_gaingain.evaluation import game_of, OWN_POSITION, OWN_VELOCITY, role_groups, rollout_steps
 from benchmarl_gaingain.models.tokens import EntityLayout
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
-from benchmarl_gaingain.policy_io import attention_gain_actor, load_group_policy, LoadedPolicy
+from benchmarl_gaingain.policy_io import attention_gain_actor, FULL_OBSERVATION_OPTION, load_group_policy, LoadedPolicy
 from benchmarl_gaingain.stats import cumulative_catches
 from benchmarl_gaingain.transfer import numpy_policy
 from benchmarl_gaingain.transfer.numpy_policy import (
@@ -178,10 +178,18 @@ def policy_arrays(policy: TensorDictModuleBase, name: str = "policy") -> Dict[st
 
 
 def load_team_policies(folder: Path) -> Dict[str, LoadedPolicy]:
-    return {
+    teams = {
         team: load_group_policy(folder / f"{team}.pt", group=role_groups(TASK)[team], expected_task=TASK)
         for team in TEAMS
     }
+    for policy in teams.values():
+        if policy.task_config.get(FULL_OBSERVATION_OPTION):
+            raise ValueError(
+                f"{policy.source} was trained with {FULL_OBSERVATION_OPTION}="
+                f"{policy.task_config[FULL_OBSERVATION_OPTION]}; the transfer observes within the "
+                f"observation radius only (numpy_policy.observations), so it plays local policies"
+            )
+    return teams
 
 
 # ---------------------------------------------------------------------------- the game

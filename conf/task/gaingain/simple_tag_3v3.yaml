@@ -12,6 +12,9 @@ obstacle_radius: 0.2
 bound: 1.0
 # Other agents farther than this (metres) are zeroed in an agent's observation, flag included.
 observation_radius: 1.0
+# Teams whose agents observe every agent, without the radius: [pursuer, evader] trains the
+# paper's centralized MLP baseline (architecture "<model>_global"); [] is the local game.
+full_observation_teams: []
 # A catch is a pursuer-evader distance <= catch_radius (metres), the paper's evaluation metric.
 catch_radius: 0.125
 # simple_tag's distance shaping, as in the paper: evaders gain 0.1 x their summed distances to
