@@ -219,12 +219,13 @@ class AgentPolicy(nn.Module):
     def __init__(self, model: AttentionGain, agent: int, action_low: Tensor, action_high: Tensor):
         super().__init__()
         check_agent_index(model, agent)
-        supported = not model.centralised and not model.extra_names and model.stochastic
+        supported = not model.centralised and not model.extra_names and model.stochastic and model.relay is None
         if model.layout.name not in AGENT_TOKENS or not supported:
             raise ValueError(
-                f"per-agent export covers decentralised stochastic actors with token layout in "
+                f"per-agent export covers decentralised stochastic actors without relay, with token layout in "
                 f"{sorted(AGENT_TOKENS)}; got layout {model.layout.name!r}, centralised={model.centralised}, "
-                f"extra inputs {model.extra_names}, stochastic={model.stochastic}"
+                f"extra inputs {model.extra_names}, stochastic={model.stochastic}, "
+                f"relay_teammates={model.relay is not None}"
             )
         self.layout = model.layout.name
         self.tokens = AGENT_TOKENS[self.layout](model)

@@ -26,12 +26,14 @@ from benchmarl.utils import _class_from_name, _read_yaml_config
 from tensordict import TensorDictBase
 from torch import nn, Tensor
 
+from benchmarl_gaingain.models.relay import PursuitEvasionRelay
 from benchmarl_gaingain.models.tokens import (
     append_extra_tokens,
     ENTITY_LAYOUTS,
     FlatLayout,
     LAYOUTS,
     NEIGHBOUR_STATES,
+    PursuitEvasionLayout,
     StructuredLayout,
     Tokens,
 )
@@ -183,9 +185,13 @@ class AttentionGain(Model):
         num_cells: widths of the hidden attention layers; W = len(num_cells) + 1 layers.
         beta_class, chi_class, psi_class: the activations beta, chi, psi of eq:layers.
         comm_radius: neighbours are tokens at distance <= comm_radius; None = every token.
+            With ``relay_teammates``, the radius of the communication links instead.
         token_layout: one of ``tokens.LAYOUTS`` ("auto" picks one; see ``tokens.py``).
         position_slice: [start, stop) of the agent's position in its input (flat layout).
         zero_init_gains: initialise the last layer to zero, so that every gain starts at 0.
+        relay_teammates: neighbours are what the agent senses plus what the teammates it
+            senses within comm_radius sense (``relay.py``; the pursuit_evasion layout's
+            decentralised actors); every sensed or relayed entity is a neighbour.
     """
 
     def __init__(
@@ -198,6 +204,7 @@ class AttentionGain(Model):
         token_layout: str,
         position_slice: Optional[Sequence[int]],
         zero_init_gains: bool,
+        relay_teammates: bool = False,
         **kwargs,
     ):
         super().__init__(**kwargs)
@@ -214,6 +221,16 @@ class AttentionGain(Model):
                     "[start, stop) indices of the position in the observation, or comm_radius=None"
                 )
         _log.info("attention_gain for group %r uses token layout %r", self.agent_group, self.layout.name)
+        self.relay = None
+        if relay_teammates:
+            decentralised = self.input_has_agent_dim and not self.centralised
+            if not isinstance(self.layout, PursuitEvasionLayout) or not decentralised:
+                raise ValueError(
+                    "AttentionGainConfig.relay_teammates=true relays simple_tag_3v3 observations between "
+                    "the agents of a decentralised model (token_layout 'pursuit_evasion'); got layout "
+                    f"{self.layout.name!r}, centralised={self.centralised}, input_has_agent_dim={self.input_has_agent_dim}"
+                )
+            self.relay = PursuitEvasionRelay(self._input_shapes()["observation"][0], self.agent_group, self._group_sizes())
 
         self.output_features = self.output_leaf_spec.shape[-1]
         self.stochastic = self._outputs_loc_and_scale()
@@ -351,6 +368,8 @@ class AttentionGain(Model):
         return inputs
 
     def _neighbour_tokens(self, inputs: Dict[str, Tensor]) -> Tokens:
+        if self.relay is not None:
+            inputs = {**inputs, "observation": self.relay(inputs["observation"], self.comm_radius)}
         local = append_extra_tokens(
             self.layout.local_tokens(inputs), [inputs[n] for n in self.extra_names]
         )
@@ -366,7 +385,8 @@ class AttentionGain(Model):
         return tensordict
 
     def feedback(self, inputs: Dict[str, Tensor]) -> Tensor:
-        features, state, keep = masked_neighbours(self._neighbour_tokens(inputs), self.comm_radius)
+        radius = None if self.relay is not None else self.comm_radius  # the relay used it for the links
+        features, state, keep = masked_neighbours(self._neighbour_tokens(inputs), radius)
         if not self.share_params and features.shape[-3] != self.n_agents:
             # One global state read by each agent's own parameter set.
             expand = lambda x: x.expand(*x.shape[:-3], self.n_agents, *x.shape[-2:])  # noqa: E731
@@ -453,6 +473,7 @@ class AttentionGainConfig(ModelConfig):
     token_layout: str = "auto"
     position_slice: Optional[Sequence[int]] = None
     zero_init_gains: bool = True
+    relay_teammates: bool = False
 
     def __post_init__(self):
         """Checks every field's type and value, as hydra and Python users can set any of them;
@@ -481,10 +502,9 @@ class AttentionGainConfig(ModelConfig):
                     f"AttentionGainConfig.position_slice={self.position_slice!r}: expected "
                     "[start, stop) ints with 0 <= start < stop"
                 )
-        if not isinstance(self.zero_init_gains, bool):
-            raise ValueError(
-                f"AttentionGainConfig.zero_init_gains={self.zero_init_gains!r}: expected true or false"
-            )
+        for field in ("zero_init_gains", "relay_teammates"):
+            if not isinstance(getattr(self, field), bool):
+                raise ValueError(f"AttentionGainConfig.{field}={getattr(self, field)!r}: expected true or false")
 
     @staticmethod
     def associated_class():

@@ -146,11 +146,11 @@ def policy_arrays(policy: TensorDictModuleBase, name: str = "policy") -> Dict[st
     decentralised attention gain on an entity layout (our 3v3 policies)."""
     model, head = attention_gain_actor(policy, name)
     decentralised_actor = not model.centralised and not model.extra_names and model.stochastic
-    if not isinstance(model.layout, EntityLayout) or not decentralised_actor:
+    if not isinstance(model.layout, EntityLayout) or not decentralised_actor or model.relay is not None:
         raise ValueError(
             f"{name}: the numpy forward pass covers decentralised stochastic actors on an entity "
-            f"layout; got layout {model.layout.name!r}, centralised={model.centralised}, "
-            f"extra inputs {model.extra_names}, stochastic={model.stochastic}"
+            f"layout without relay; got layout {model.layout.name!r}, centralised={model.centralised}, "
+            f"extra inputs {model.extra_names}, stochastic={model.stochastic}, relay_teammates={model.relay is not None}"
         )
     first = model.gain_net.layers[0]
     activations = [type(m).__name__ for m in (first.beta, first.chi, first.psi)]

@@ -17,3 +17,6 @@ position_slice: null
 # Start every gain block at zero (u = 0) instead of a random gain: a stable closed loop at
 # iteration 0 whatever the dynamics.
 zero_init_gains: true
+# Relayed neighbour states (simple_tag_3v3, decentralised actors): an agent also gets what the
+# teammates it senses within comm_radius sense, each entity once; see models/relay.py.
+relay_teammates: false
