@@ -158,3 +158,16 @@ def test_episode_times_out_after_max_steps(task):
 def test_observation_options_of_simple_tag_are_rejected():
     with pytest.raises(ValueError, match="observe_same_team"):
         vmas_env(observe_same_team=False)
+
+
+def test_the_sweep_anneals_exploration_on_the_papers_schedule_whatever_the_budget():
+    from benchmarl.hydra_config import load_experiment_config_from_hydra
+    from hydra import compose, initialize_config_module
+
+    overrides = ["+sweep=simple_tag_3v3", "algorithm=maddpg", "model=attention_gain", "experiment.max_n_frames=180000"]
+    with initialize_config_module(config_module="benchmarl.conf", version_base=None):
+        cfg = compose(config_name="config", overrides=overrides)
+    config = load_experiment_config_from_hydra(cfg.experiment)
+    # BenchMARL's default would anneal over 180000 / 3 frames, 17x faster than the 3e6-frame protocol
+    assert config.get_exploration_anneal_frames(on_policy=False) == 3_000_000 // 3
+    assert config.off_policy_n_envs_per_worker == config.on_policy_n_envs_per_worker == 60

@@ -32,6 +32,10 @@ hydra:
 
 experiment:
   max_n_frames: 3_000_000
+  # MADDPG's exploration noise anneals over these frames, BenchMARL's max_n_frames / 3 of the
+  # paper's 3e6, written out: a run launched with a smaller max_n_frames (or stopped and
+  # resumed) stays on the paper's schedule instead of annealing faster.
+  exploration_anneal_frames: 1_000_000
   checkpoint_interval: 60_000
   checkpoint_at_end: true
   evaluation_interval: 60_000
