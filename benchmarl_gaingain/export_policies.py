@@ -172,7 +172,8 @@ def checkpoint_teams(checkpoint: Path) -> Teams:
 
 
 def policy_folder(out: Path, experiment: Experiment) -> Path:
-    return out / algorithm_name(experiment.algorithm_config) / architecture_name(experiment.model_config, experiment.task.config)
+    architecture = architecture_name(experiment.model_config, experiment.task.config, list(experiment.group_map))
+    return out / algorithm_name(experiment.algorithm_config) / architecture
 
 
 def plan_exports(runs: Dict[Path, List[Path]], out: Path, select: str, overwrite: bool) -> Dict[Path, Path]:

@@ -28,7 +28,7 @@ import pickle
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch_geometric
@@ -112,10 +112,19 @@ def model_name(model_config) -> str:
 FULL_OBSERVATION_OPTION = "full_observation_teams"
 
 
-def architecture_name(model_config, task_config: Dict[str, Any]) -> str:
-    """The architecture a policy is filed and reported under: the model's registry name, with
-    "_global" when its task let some team observe every agent."""
-    return model_name(model_config) + ("_global" if task_config.get(FULL_OBSERVATION_OPTION) else "")
+def architecture_name(model_config, task_config: Dict[str, Any], groups: Sequence[str]) -> str:
+    """The architecture ``groups`` (one policy's, or a run's) are filed and reported under: the
+    model's registry name, with "_relay" when the attention gain relays teammates' observations
+    and "_global" when those groups observed every agent. A run whose groups differ in that is
+    refused: its teams are two architectures, which one folder cannot hold."""
+    listed = set(groups) & set(task_config.get(FULL_OBSERVATION_OPTION) or ())
+    if listed and listed != set(groups):
+        raise ValueError(
+            f"{FULL_OBSERVATION_OPTION}={list(task_config[FULL_OBSERVATION_OPTION])} covers only some of the "
+            f"groups {sorted(groups)}: their policies are different architectures; list every group or none"
+        )
+    relay = "_relay" if getattr(model_config, "relay_teammates", False) else ""
+    return model_name(model_config) + relay + ("_global" if listed else "")
 
 
 def task_name(experiment: Experiment) -> str:
@@ -314,7 +323,7 @@ def load_group_policy(
         task_name=meta["task_name"],
         task_config=task_config,
         algorithm=algorithm_name(meta["algorithm_config"]),
-        model_name=architecture_name(meta["model_config"], meta["task_config"]),
+        model_name=architecture_name(meta["model_config"], meta["task_config"], [meta["group"]]),
         frames=meta["frames"],
         policy=policy,
         experiment=experiment,

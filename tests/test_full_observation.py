@@ -117,3 +117,12 @@ def test_with_a_global_mlp_it_is_the_headline_mlp_and_the_local_one_an_extra_row
     with_global = {**local_only, **{("mlp_global", r): None for r in ("pursuer", "evader")}}
     assert paired_test.architectures(with_global) == ("attention_gain", "mlp_global", "mlp", "radius_gnn")
     assert paired_test.headline_architectures(with_global) == ("attention_gain", "mlp_global", "radius_gnn")
+
+
+def test_an_export_of_a_run_whose_teams_observe_differently_is_refused(tmp_path):
+    run = experiment(tmp_path, MlpConfig.get_from_yaml(), ["evader"])
+    with pytest.raises(ValueError, match=r"full_observation_teams=\['evader'\] covers only some of the groups \['evader', 'pursuer'\]"):
+        policy_folder(tmp_path / "policies", run)
+    # one policy of it is one architecture: the evader's is global, the pursuer's local
+    files = export_group_policies(run, tmp_path / "by_hand")
+    assert {g: load_group_policy(path).model_name for g, path in files.items()} == {"pursuer": "mlp", "evader": "mlp_global"}

@@ -9,6 +9,7 @@ from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Experiment
 from benchmarl.models import MlpConfig
 
+from benchmarl_gaingain.export_policies import policy_folder
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.relay import PursuitEvasionRelay
 from benchmarl_gaingain.policy_io import attention_gain_actor
@@ -112,3 +113,20 @@ def test_relay_on_another_layout_is_refused(tmp_path):
     with pytest.raises(ValueError, match="AttentionGainConfig.relay_teammates='yes': expected true or false"):
         AttentionGainConfig(num_cells=[8], beta_class=torch.nn.Tanh, chi_class=torch.nn.Tanh,
                             psi_class=torch.nn.Tanh, relay_teammates="yes")
+
+
+def test_a_teammate_sensed_beyond_comm_radius_relays_nothing(tmp_path):
+    model, _ = relay_actor(tmp_path, comm_radius=0.5)
+    rng = np.random.default_rng(5)
+    obs = torch.tensor(random_observations(rng, 64, 3), dtype=torch.float32)
+    obs[:, 0, 8:13] = torch.tensor([0.5, 0.3, 0.0, 0.0, 1.0])  # pursuer_1 sensed, 0.58 m: no link
+    obs[:, 0, 13:18] = 0.0
+    perturbed = obs.clone()
+    perturbed[:, 1:] = torch.tensor(random_observations(rng, 64, 3)[:, 1:], dtype=torch.float32)
+    with torch.no_grad():
+        assert torch.equal(model.feedback({"observation": perturbed})[:, 0], model.feedback({"observation": obs})[:, 0])
+
+
+def test_a_relayed_run_is_its_own_architecture(tmp_path):
+    _, experiment = relay_actor(tmp_path)
+    assert policy_folder(tmp_path / "policies", experiment).name == "attention_gain_relay"

@@ -96,3 +96,28 @@ def test_perimeter_defence_plugs_in_with_its_varied_team_and_flags():
     settings = robustness.team_change_settings({"attacker": 2, "defender": 3, "scout": 1}, 50, quick=False)
     assert settings["defender 3->1 @50"] == {"defender": [[50, 1]]} and "attacker 2->1 @50" in settings
     assert not any(name.startswith("scout") for name in settings)  # a team of one cannot shrink
+
+
+class Played(Exception):
+    """Carries the team that robustness.play hands to the rollout."""
+
+
+def test_each_player_keeps_the_observation_it_was_trained_on(policy_set, monkeypatch):
+    from dataclasses import replace
+
+    from benchmarl_gaingain.evaluation import game_config
+
+    global_pursuer = policy_set.policies["mlp", "pursuer"]
+    config = {**global_pursuer.task_config, "full_observation_teams": ["pursuer", "evader"]}
+    policies = {**policy_set.policies, ("mlp", "pursuer"): replace(global_pursuer, task_config=config)}
+
+    def rollout(team, episodes, seed):
+        raise Played(team)
+
+    monkeypatch.setattr(robustness.evaluation, "rollout", rollout)
+    with pytest.raises(Played) as played:
+        robustness.play(replace(policy_set, policies=policies), {"pursuer": "mlp", "evader": "attention_gain"},
+                        {"link_failure_probability": 0.5}, episodes=2, seed=0)
+    team = played.value.args[0]
+    assert game_config(team)["full_observation_teams"] == ["pursuer"]  # the MLP's pursuers see everyone
+    assert all(player.task_config["link_failure_probability"] == 0.5 for player in team)

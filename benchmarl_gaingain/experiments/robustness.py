@@ -156,8 +156,12 @@ def play(policy_set: PolicySet, players: Mapping[str, str], overrides: Mapping, 
     """The task metric of ``episodes`` games, group g played by architecture ``players[g]``, on
     the task with ``overrides`` (robustness options; the policies are unchanged); [episodes]."""
     task_config = {**policy_set.task_config, **overrides}
-    # evaluation.rollout builds the environment from the players' task config.
-    team = [replace(policy_set.policies[players[g], g], task_config=task_config) for g in policy_set.groups]
+    # evaluation.rollout builds the environment from the players' task configs; each keeps its
+    # own, so that a group observes as its player was trained (evaluation.game_config).
+    team = [
+        replace(policy, task_config={**policy.task_config, **overrides})
+        for policy in (policy_set.policies[players[g], g] for g in policy_set.groups)
+    ]
     after_step = evaluation.rollout(team, episodes, seed)
     return evaluation.game_of(policy_set.task_name).metric(after_step, task_config).double().numpy()
 

@@ -54,22 +54,26 @@ class PursuitEvasionRelay:
                     if entity != mate:
                         relay_block[a, b, k] = others(mate).index(entity)
                         valid[a, b, k] = True
-        self.teammate_block, self.relay_block, self.valid = teammate_block, relay_block, valid
-        self.linkable = ~torch.eye(n, dtype=torch.bool)
+        self._indices = (teammate_block, relay_block, valid, ~torch.eye(n, dtype=torch.bool))
+        self._indices_on = {}  # device -> the index tensors there, copied once
+
+    def indices_on(self, device: torch.device):
+        if device not in self._indices_on:
+            self._indices_on[device] = tuple(index.to(device) for index in self._indices)
+        return self._indices_on[device]
 
     def __call__(self, obs: Tensor, comm_radius: Optional[float]) -> Tensor:
-        n = obs.shape[-2]
-        device = obs.device
+        teammate_block, relay_block, valid, linkable = self.indices_on(obs.device)
         blocks = obs[..., self.blocks_start :].unflatten(-1, (self.n_others, BLOCK))  # [*batch, n, K, 5]
-        rows = torch.arange(n, device=device)
+        rows = torch.arange(obs.shape[-2], device=obs.device)
         # a's own block of each teammate b: [*batch, n(a), n(b), 5]
-        mate = blocks[..., rows[:, None], self.teammate_block.to(device), :]
-        link = (mate[..., 4] > 0.5) & self.linkable.to(device)
+        mate = blocks[..., rows[:, None], teammate_block, :]
+        link = (mate[..., 4] > 0.5) & linkable
         if comm_radius is not None:
             link = link & (torch.linalg.vector_norm(mate[..., :2], dim=-1) <= comm_radius)
         # b's block of each entity of a's blocks: [*batch, n(a), n(b), K, 5]
-        relayed = blocks[..., rows[None, :, None], self.relay_block.to(device), :]
-        via = (relayed[..., 4] > 0.5) & self.valid.to(device) & link[..., None]
+        relayed = blocks[..., rows[None, :, None], relay_block, :]
+        via = (relayed[..., 4] > 0.5) & valid & link[..., None]
         position = mate[..., None, :2] + relayed[..., :2]
         block = torch.cat([position, relayed[..., 2:4], torch.ones_like(relayed[..., 4:])], dim=-1)
         first = via.to(torch.int8).argmax(dim=-2, keepdim=True)  # the first linked teammate that senses it
