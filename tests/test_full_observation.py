@@ -7,8 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from benchmarl.algorithms import MappoConfig
-from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Experiment
 from benchmarl.models import MlpConfig
 
@@ -17,7 +15,7 @@ from benchmarl_gaingain.export_policies import policy_folder
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
 from benchmarl_gaingain.transfer import robotarium
-from test_plugin import tiny_experiment_config
+from test_robotarium_transfer import experiment_for
 from test_simple_tag_3v3 import agent, place, vmas_env
 
 TASK = "gaingain/simple_tag_3v3"
@@ -48,16 +46,7 @@ def test_unknown_full_observation_teams_are_named():
 
 
 def experiment(tmp_path, model, full_observation_teams) -> Experiment:
-    task = task_config_registry[TASK].get_from_yaml()
-    task.config.update(max_steps=4, full_observation_teams=list(full_observation_teams))
-    return Experiment(
-        task=task,
-        algorithm_config=MappoConfig.get_from_yaml(),
-        model_config=model,
-        critic_model_config=MlpConfig.get_from_yaml(),
-        seed=0,
-        config=tiny_experiment_config(tmp_path),
-    )
+    return experiment_for(tmp_path, model=model, task_options={"full_observation_teams": list(full_observation_teams)})
 
 
 @pytest.fixture(scope="module")

@@ -5,19 +5,16 @@ import numpy as np
 import pytest
 import torch
 from benchmarl.algorithms import MappoConfig
-from benchmarl.environments import task_config_registry
-from benchmarl.experiment import Experiment
 from benchmarl.models import MlpConfig
 
 from benchmarl_gaingain.export_policies import policy_folder
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.relay import PursuitEvasionRelay
 from benchmarl_gaingain.policy_io import attention_gain_actor
-from test_plugin import tiny_experiment_config, tiny_simple_tag_run
-from test_robotarium_transfer import random_observations
+from test_plugin import tiny_simple_tag_run
+from test_robotarium_transfer import experiment_for, random_observations
 from test_simple_tag_3v3 import agent, place, vmas_env
 
-TASK = "gaingain/simple_tag_3v3"
 SIZES = {"pursuer": 3, "evader": 3}
 # pursuer_0 senses pursuer_1 (0.8 m) only; pursuer_1 senses evader_0 (0.7 m) and pursuer_2
 # (0.9 m); pursuer_2 senses evader_1 (0.5 m), which no agent linked to pursuer_0 senses.
@@ -58,14 +55,9 @@ def test_relay_adds_what_linked_teammates_sense_and_nothing_else():
 
 
 def relay_actor(tmp_path, comm_radius=None):
-    task = task_config_registry[TASK].get_from_yaml()
-    task.config["max_steps"] = 4
     model = AttentionGainConfig.get_from_yaml()
     model.relay_teammates, model.comm_radius = True, comm_radius
-    experiment = Experiment(
-        task=task, algorithm_config=MappoConfig.get_from_yaml(), model_config=model,
-        critic_model_config=MlpConfig.get_from_yaml(), seed=0, config=tiny_experiment_config(tmp_path),
-    )
+    experiment = experiment_for(tmp_path, model=model)
     generator = torch.Generator().manual_seed(3)
     with torch.no_grad():  # trained-looking weights, so that every input matters
         for parameter in experiment.group_policies["pursuer"].parameters():

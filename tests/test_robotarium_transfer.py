@@ -38,9 +38,10 @@ from test_plugin import tiny_experiment_config
 TASK = "gaingain/simple_tag_3v3"
 
 
-def experiment_for(tmp_path, share_params=True, comm_radius=None, model=None) -> Experiment:
+def experiment_for(tmp_path, share_params=True, comm_radius=None, model=None, task_options=None) -> Experiment:
+    """An untrained tiny MAPPO experiment on the 3v3 game: ours (or ``model``), an MLP critic."""
     task = task_config_registry[TASK].get_from_yaml()
-    task.config["max_steps"] = 5
+    task.config.update(max_steps=5, **(task_options or {}))
     if model is None:
         model = AttentionGainConfig.get_from_yaml()
         model.comm_radius = comm_radius
