@@ -106,10 +106,11 @@ def test_reference_tests_against_every_opponent(policy_folder, tmp_path):
 
 def test_committed_mappo_pursuers_beat_random_ones(tmp_path):
     paired_test = load_script()
-    folder = COMMITTED / "mappo"
+    # the three architectures of the paper's figure (a global MLP, when committed, is not among them)
+    folder = shutil.copytree(COMMITTED / "mappo", tmp_path / "mappo", ignore=shutil.ignore_patterns("mlp_global"))
     # 48 episodes: ours' pursuers tie some of them (a tenth at 450k frames: 55 of 500 in trained_vs_random.csv)
-    table = paired_test.run_against_random(folder, episodes=48, seed=0, out=tmp_path)
-    assert (tmp_path / "trained_vs_random.csv").exists() and len(table) == 6
+    table = paired_test.run_against_random(folder, episodes=48, seed=0, out=tmp_path / "out")
+    assert (tmp_path / "out" / "trained_vs_random.csv").exists() and len(table) == 6
     assert ((table["wins"] + table["losses"] + table["ties"]) == 48).all()
     # catches per episode: at most one per evader (3) and step (100)
     means = table[["candidate_mean_catches", "challenged_mean_catches"]]

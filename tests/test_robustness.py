@@ -27,7 +27,8 @@ def self_play(policy_set, architecture):
 
 
 def test_policies_load_with_gnn_edges_from_flags(policy_set):
-    assert policy_set.architectures == ["attention_gain", "mlp", "radius_gnn"]
+    committed = sorted(folder.name for folder in POLICIES.iterdir() if folder.is_dir())
+    assert policy_set.architectures == committed and {"attention_gain", "mlp", "radius_gnn"} <= set(committed)
     assert policy_set.groups == ["pursuer", "evader"]
     for group, flags in (("pursuer", [12, 17]), ("evader", [27, 32])):
         gnns = [m for m in policy_set.policies["radius_gnn", group].policy.modules() if isinstance(m, RadiusGnn)]
@@ -69,7 +70,8 @@ def test_quick_run_writes_tables_summary_and_figure(tmp_path):
     assert set(columns + ["setting", "team_changes"]) <= set(teams.columns)
     assert sorted(links.link_failure_probability.unique()) == [0.0, 0.5]
     # Every architecture self-plays and plays pursuer against the attention_gain evaders.
-    assert len(links) == 3 * 2 * 2 and set(links.role) == {"all", "pursuer"}
+    architectures = sorted(folder.name for folder in POLICIES.iterdir() if folder.is_dir())
+    assert len(links) == len(architectures) * 2 * 2 and set(links.role) == {"all", "pursuer"}
     assert set(links[links.role == "pursuer"].opponent) == {"attention_gain"}
     assert (links.episodes == 4).all() and (links.metric == "catches").all()
     for table in (links, teams):
@@ -80,8 +82,7 @@ def test_quick_run_writes_tables_summary_and_figure(tmp_path):
     summary = strict_json((out / "summary.json").read_text())
     assert summary["seed"] == 0 and summary["quick"] and summary["versions"]["vmas"]
     assert "--quick" in summary["command"]
-    assert set(summary["degradation"]) == {f"{a} ({r})" for a in ("attention_gain", "mlp", "radius_gnn")
-                                           for r in ("all", "pursuer")}
+    assert set(summary["degradation"]) == {f"{a} ({r})" for a in architectures for r in ("all", "pursuer")}
     assert (out / "robustness.png").stat().st_size > 10_000
 
 
