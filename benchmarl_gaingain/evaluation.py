@@ -150,7 +150,7 @@ def rollout(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> Tensor
     return rollout_steps(players, episodes, seed)["next"]  # the states after each step, which the metrics count on
 
 
-def game_config(players: Sequence[LoadedPolicy]) -> Dict:
+def players_task_config(players: Sequence[LoadedPolicy]) -> Dict:
     """The task config of a game between ``players`` (the first's), observed by each group as
     its player was trained: the full-observation teams are the groups whose player had them."""
     config = dict(players[0].task_config)
@@ -180,7 +180,7 @@ def rollout_steps(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> 
                 f"{first.source} and {player.source} were trained on different {first.task_name!r} games: "
                 f"{ {key: (first.task_config.get(key), player.task_config.get(key)) for key in differing} }"
             )
-    task = task_config_registry[first.task_name].get_task(game_config(players))
+    task = task_config_registry[first.task_name].get_task(players_task_config(players))
     env = task.get_env_fun(num_envs=episodes, continuous_actions=True, seed=seed, device="cpu")()
     by_group = {player.group: player for player in players}
     groups = list(task.group_map(env))

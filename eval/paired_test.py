@@ -101,8 +101,8 @@ def load_folder(folder: Path) -> dict:
 
 def architectures(policies: dict) -> tuple:
     """Ours, then the challenged architectures the folder holds: (mlp_global,) mlp, radius_gnn."""
-    present = {architecture for architecture, _ in policies}
-    return (CANDIDATE, *(a for a in (GLOBAL_MLP, *CHALLENGED) if a in present or a in CHALLENGED))
+    has_global = any(architecture == GLOBAL_MLP for architecture, _ in policies)
+    return (CANDIDATE, *((GLOBAL_MLP,) if has_global else ()), *CHALLENGED)
 
 
 def headline_architectures(policies: dict) -> tuple:

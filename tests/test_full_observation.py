@@ -10,7 +10,7 @@ import torch
 from benchmarl.experiment import Experiment
 from benchmarl.models import MlpConfig
 
-from benchmarl_gaingain.evaluation import game_config, rollout_steps
+from benchmarl_gaingain.evaluation import players_task_config, rollout_steps
 from benchmarl_gaingain.export_policies import policy_folder
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
@@ -72,8 +72,8 @@ def test_a_global_policy_is_its_own_architecture(policies):
 
 def test_global_and_local_players_share_one_game_each_group_observing_as_trained(policies):
     pursuer, evader = policies["mlp_global"]["pursuer"], policies["attention_gain"]["evader"]
-    assert game_config([pursuer, evader])["full_observation_teams"] == ["pursuer"]
-    assert game_config([policies["attention_gain"]["pursuer"], evader])["full_observation_teams"] == []
+    assert players_task_config([pursuer, evader])["full_observation_teams"] == ["pursuer"]
+    assert players_task_config([policies["attention_gain"]["pursuer"], evader])["full_observation_teams"] == []
     played = rollout_steps([pursuer, evader], episodes=8, seed=0)
     assert (played["pursuer", "observation"][..., FLAGS] == 1).all()  # every agent, always
     evader_flags = played["evader", "observation"][..., FLAGS]

@@ -106,7 +106,7 @@ class Played(Exception):
 def test_each_player_keeps_the_observation_it_was_trained_on(policy_set, monkeypatch):
     from dataclasses import replace
 
-    from benchmarl_gaingain.evaluation import game_config
+    from benchmarl_gaingain.evaluation import players_task_config
 
     global_pursuer = policy_set.policies["mlp", "pursuer"]
     config = {**global_pursuer.task_config, "full_observation_teams": ["pursuer", "evader"]}
@@ -120,5 +120,5 @@ def test_each_player_keeps_the_observation_it_was_trained_on(policy_set, monkeyp
         robustness.play(replace(policy_set, policies=policies), {"pursuer": "mlp", "evader": "attention_gain"},
                         {"link_failure_probability": 0.5}, episodes=2, seed=0)
     team = played.value.args[0]
-    assert game_config(team)["full_observation_teams"] == ["pursuer"]  # the MLP's pursuers see everyone
+    assert players_task_config(team)["full_observation_teams"] == ["pursuer"]  # the MLP's pursuers see everyone
     assert all(player.task_config["link_failure_probability"] == 0.5 for player in team)

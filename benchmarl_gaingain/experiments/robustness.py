@@ -157,7 +157,7 @@ def play(policy_set: PolicySet, players: Mapping[str, str], overrides: Mapping, 
     the task with ``overrides`` (robustness options; the policies are unchanged); [episodes]."""
     task_config = {**policy_set.task_config, **overrides}
     # evaluation.rollout builds the environment from the players' task configs; each keeps its
-    # own, so that a group observes as its player was trained (evaluation.game_config).
+    # own, so that a group observes as its player was trained (evaluation.players_task_config).
     team = [
         replace(policy, task_config={**policy.task_config, **overrides})
         for policy in (policy_set.policies[players[g], g] for g in policy_set.groups)
