@@ -1,7 +1,0 @@
-- algorithm=mappo
-- model=layers/mlp_3x256
-- +sweep=simple_tag_3v3
-- task.full_observation_teams=[pursuer,evader]
-- experiment.max_n_frames=450000
-- experiment.checkpoint_interval=30000
-- experiment.evaluation_interval=150000
