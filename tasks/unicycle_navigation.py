@@ -10,9 +10,20 @@ within a group, and the paper's policy is the same for every robot (the scalabil
 7-robot policy on 4 to 15 robots), so all robots form ONE group ``robots`` with shared parameters;
 the rewards stay per robot.
 
-Instances. Starts and goals come from ``dp_ilqr.random_instance`` itself, so the learned policy
-and DP-iLQR play the same games. The arena side is L = 2 ceil(sqrt(N)) m (constant robot density;
-the spawn area grows with N). ``instance_seeds`` picks the mode:
+Games. The task's ``game`` names a preset (``GAMES``); DP-iLQR, scoring and training all read it
+through ``task_instance``:
+
+- ``paper`` (the default; the paper's game and the authors' code): M = I, so the heading counts
+  and the goal heading is 0; M_K = 100 M; starts and goals uniform in the square of side L = N
+  centred on the origin, 2 m apart (``dp_ilqr.paper_instance``); every robot starts at rest with
+  heading 0; controls bounded to |a| <= 1 m/s^2 and |omega| <= 1 rad/s (the authors' tanh);
+  observations in the world frame.
+- ``grid`` (the project's first game): M = diag(1, 1, 1, 0) (any final heading), starts and goals
+  jittered on a grid of side L = 2 ceil(sqrt(N)) (``dp_ilqr.random_instance``), robots start
+  facing their goal, |a| <= 3 m/s^2, |omega| <= 2 rad/s; observations in the body frame (the
+  game is rotation invariant). Nearly linear-quadratic: DP-iLQR converges in 1-2 iterations.
+
+Instances. ``instance_seeds`` picks the mode:
 
 - an int or a list of ints: fixed instances, env e always plays ``instance_seeds[e % len]`` (for
   comparisons with DP-iLQR, the experiments evaluate on seeds >= 1_000_000);
@@ -22,37 +33,36 @@ the spawn area grows with N). ``instance_seeds`` picks the mode:
 
 Game cost of robot i, the J_i of ``NavigationProblem.agent_costs``: at every step k < K
 (x_i - g_i)^T M (x_i - g_i) + u_i^T R u_i + sum_{j != i} C(d_ij), C(d) = beta (d - d_prox)^2 for
-d < d_prox (0 else), and on the last step also the terminal (x_i(K) - g_i)^T 100 M (...) and
-sum_j C(d_ij(K)); M = diag(1, 1, 1, 0) (any final heading), R = I, d_prox = 0.5 and dt are
-NavigationProblem's, and beta is the task's ``proximity_weight`` (default 200, that of the public
-DP-iLQR code; see NavigationProblem for why not 1e4). ``info["game_cost"]`` is this unscaled
-stage cost. The reward is minus the stage cost over K L^2, so an episode's return is
--J_i / (K L^2): minus the normalised cost J_i / L^2 that the experiments report (Table
-scalability normalises by the arena size), per step.
-L^2 because quadratic costs grow with squared distances, which grow as L^2 at constant density:
-rewards keep their scale for every N. K because BenchMARL's PPO normalises neither rewards nor
-advantages and the critic's outputs start of order 1: with returns of order 100 its fit had not
-begun after hundreds of steps.
+d < d_prox (0 else), and on the last step also the terminal (x_i(K) - g_i)^T M_K (...) and
+sum_j C(d_ij(K)); R = I, d_prox = 0.5 and dt are NavigationProblem's, M and M_K the game's, and
+beta is the task's ``proximity_weight`` (default 200, that of the public DP-iLQR code; see
+NavigationProblem for why not 1e4). ``info["game_cost"]`` is this unscaled stage cost. The reward
+is minus the stage cost over K L^2, so an episode's return is -J_i / (K L^2): minus the
+normalised cost J_i / L^2 that the experiments report, per step. L^2 because quadratic costs grow
+with squared distances, which grow as L^2 at constant density: rewards keep their scale for every
+N. K because BenchMARL's PPO normalises neither rewards nor advantages and the critic's outputs
+start of order 1: with returns of order 100 its fit had not begun after hundreds of steps.
 
-Observation of robot i (a dict, so ``attention_gain`` picks its structured layout), every vector
-in the robot's body frame (rotated by -theta_i), so the observation, and a gain policy
-u = sum_p k^p x^p, vanish at the goal (at rest) whatever the heading:
+Observation of robot i (a dict, so ``attention_gain`` picks its structured layout). It vanishes
+at the goal (at rest), so a gain policy u = sum_p k^p x^p does too:
 
-- ``own_state`` [4]: the robot relative to its goal at rest: [R(p_i - g_i), R v_i e(theta_i)]
-  = [forward and lateral position error, v_i, 0];
-- ``neighbour_states`` [N - 1, 4]: the other robots in index order relative to robot i,
-  [R(p_j - p_i), R(v_j e(theta_j) - v_i e(theta_i))], zero beyond the communication radius;
-- ``neighbour_mask`` [N - 1]: 1.0 where |p_j - p_i| <= ``comm_radius`` (r_comm = d_prox = 0.5).
+- ``own_state`` [4]: world frame (``paper``) x_i - g_i = [p_i - g_i, v_i, theta_i - theta_g];
+  body frame (``grid``, rotated by -theta_i) [R(p_i - g_i), R v_i e(theta_i)] = [forward and
+  lateral position error, v_i, 0];
+- ``neighbour_states`` [N - 1, 4]: the other robots in index order relative to robot i, x_j - x_i
+  (``paper``) or [R(p_j - p_i), R(v_j e(theta_j) - v_i e(theta_i))] (``grid``), zero beyond the
+  communication radius;
+- ``neighbour_mask`` [N - 1]: 1.0 where |p_j - p_i| <= ``comm_radius`` (r_comm = d_prox = 0.5);
+- with ``observe_time``: ``own_features`` [1] = (K - k) / K, the time to go, which the gains may
+  depend on but no gain multiplies (a time-invariant policy cannot plan for the terminal cost).
 
-Controls are clamped by VMAS to |a| <= ``max_acceleration`` (3 m/s^2) and |omega| <=
-``max_turn_rate`` (2 rad/s); a tanh-squashed policy explores in proportion to them. DP-iLQR plans
-are unconstrained: on the 20 evaluation instances of 7 robots they turn at under 0.75 rad/s
-(robots start facing their goal) and exceed 3 m/s^2 only in their first steps (1-3 % of the
-controls, peak 6.8 m/s^2), so the bound costs a learned policy a little of the initial transient.
+Controls are clamped by VMAS to the game's bounds; a tanh-squashed policy explores in proportion
+to them. DP-iLQR plans are unconstrained (on the ``grid`` game's 20 evaluation instances of 7
+robots they exceed 3 m/s^2 only in their first steps, 1-3 % of the controls).
 
 ``info`` per robot: ``game_cost`` (the unscaled stage cost), ``min_distance`` (to the nearest
 other robot), ``goal_distance`` (|p_i - g_i|) and ``game_state`` (world frame: [p_i - g_i, p_i,
-v_i, cos theta_i, sin theta_i]), after the step. As for the package's other tasks
+v_i, cos theta_i, sin theta_i, theta_i - theta_g]), after the step. As for the package's other tasks
 (``tasks/registry.py``), BenchMARL also gets a global ``state``: every robot's ``game_state`` and
 the elapsed fraction of the horizon, which centralised critics read (so BenchMARL's default MLP
 critic works; the structured observations are for the policy). With one reward per robot, MAPPO
@@ -65,7 +75,8 @@ radius d_prox / 2 (two discs touch at d_prox), moved to the game state after eve
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from dataclasses import dataclass
+from typing import Callable, Sequence
 
 import torch
 from torch import Tensor
@@ -75,16 +86,50 @@ from vmas.simulator.dynamics.static import Static
 from vmas.simulator.scenario import BaseScenario
 from vmas.simulator.utils import Color
 
-from benchmarl_gaingain.baselines.dp_ilqr import DTYPE, NavigationProblem, random_instance, unicycle_step
+from benchmarl_gaingain.baselines.dp_ilqr import (
+    DTYPE,
+    NavigationProblem,
+    paper_instance,
+    random_instance,
+    unicycle_step,
+)
 from benchmarl_gaingain.tasks.registry import GainGainClass, PackageTask, STEP_COUNT, TeamState
 
 GROUP = "robots"
 
 
+@dataclass(frozen=True)
+class NavigationGame:
+    """A named setting of the game (the task's ``game``): where instances come from (and with
+    them the weights M, M_K, R), the control bounds, and the frame of the observations."""
+
+    instance: Callable[..., tuple[NavigationProblem, float]]  # (n_agents, seed, **options)
+    max_acceleration: float  # |a| bound, m/s^2
+    max_turn_rate: float  # |omega| bound, rad/s
+    body_frame: bool  # observations in each robot's body frame, else in the world frame
+
+
+GAMES = {
+    # The paper's game and the authors' code: M = I (heading 0 at the goal), M_K = 100 I,
+    # uniform starts and goals in a square of side N, heading 0, tanh-bounded controls (+-1).
+    "paper": NavigationGame(paper_instance, max_acceleration=1.0, max_turn_rate=1.0, body_frame=False),
+    # The project's first game: any final heading (M = diag(1, 1, 1, 0)), a grid arena of side
+    # 2 ceil(sqrt N), robots facing their goal, wider bounds; rotation invariant, so the robots
+    # observe in their body frame. Nearly linear-quadratic: DP-iLQR converges in 1-2 iterations.
+    "grid": NavigationGame(random_instance, max_acceleration=3.0, max_turn_rate=2.0, body_frame=True),
+}
+
+
+def navigation_game(name: str) -> NavigationGame:
+    if name not in GAMES:
+        raise ValueError(f"unicycle_navigation game={name!r}: expected one of {sorted(GAMES)}")
+    return GAMES[name]
+
+
 def task_instance(config: dict, seed: int) -> tuple[NavigationProblem, float]:
-    """Instance ``seed`` of the game a task config plays (its robots, horizon and proximity
-    weight), as the scenario builds it: (problem, arena side)."""
-    return random_instance(
+    """Instance ``seed`` of the game a task config plays (its game, robots, horizon and
+    proximity weight), as the scenario builds it: (problem, arena side)."""
+    return navigation_game(config["game"]).instance(
         config["n_agents"], seed, horizon=config["max_steps"], beta=config["proximity_weight"]
     )
 
@@ -106,19 +151,24 @@ def other_robots(n_agents: int, device=None) -> Tensor:
     return everyone.expand(n_agents, -1)[everyone[:, None] != everyone].view(n_agents, -1)
 
 
-def observe(state: Tensor, goals: Tensor, comm_radius: float) -> dict[str, Tensor]:
-    """Every robot's observation (module docstring) from states and goals [B, N, 4]."""
+def observe(state: Tensor, goals: Tensor, comm_radius: float, body_frame: bool = True) -> dict[str, Tensor]:
+    """Every robot's observation (module docstring) from states and goals [B, N, 4], in each
+    robot's body frame or (``body_frame=False``) as differences of world-frame states."""
     others = other_robots(state.shape[-2], state.device)
-    position, speed, theta = state[..., :2], state[..., 2:3], state[..., 3]
-    heading = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)  # [B, N, 2]
-    velocity = speed * heading
-    own = torch.cat((_body_frame(position - goals[..., :2], heading), _body_frame(velocity, heading)), -1)
-
+    position = state[..., :2]
     offsets = position[..., others, :] - position.unsqueeze(-2)  # [B, N, N - 1, 2]
-    relative_velocity = velocity[..., others, :] - velocity.unsqueeze(-2)
     linked = torch.linalg.vector_norm(offsets, dim=-1) <= comm_radius  # [B, N, N - 1]
-    frame = heading.unsqueeze(-2)
-    neighbours = torch.cat((_body_frame(offsets, frame), _body_frame(relative_velocity, frame)), -1)
+    if body_frame:
+        speed, theta = state[..., 2:3], state[..., 3]
+        heading = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)  # [B, N, 2]
+        velocity = speed * heading
+        own = torch.cat((_body_frame(position - goals[..., :2], heading), _body_frame(velocity, heading)), -1)
+        relative_velocity = velocity[..., others, :] - velocity.unsqueeze(-2)
+        frame = heading.unsqueeze(-2)
+        neighbours = torch.cat((_body_frame(offsets, frame), _body_frame(relative_velocity, frame)), -1)
+    else:
+        own = state - goals
+        neighbours = state[..., others, :] - state.unsqueeze(-2)
     return {
         "own_state": own.float(),
         "neighbour_states": torch.where(linked.unsqueeze(-1), neighbours, 0.0).float(),
@@ -134,9 +184,13 @@ def nearest_distances(problem: NavigationProblem, states: Tensor) -> Tensor:
 
 
 def game_state(state: Tensor, goals: Tensor) -> Tensor:
-    """[p - g, p, v, cos theta, sin theta] per robot, [..., N, 7], in the world frame."""
+    """[p - g, p, v, cos theta, sin theta, theta - theta_g] per robot, [..., N, 8], in the world
+    frame (the heading error last: the paper's cost weighs it)."""
     theta = state[..., 3:]
-    return torch.cat((state[..., :2] - goals[..., :2], state[..., :3], torch.cos(theta), torch.sin(theta)), -1)
+    return torch.cat(
+        (state[..., :2] - goals[..., :2], state[..., :3], torch.cos(theta), torch.sin(theta), theta - goals[..., 3:]),
+        -1,
+    )
 
 
 def _quadratic(v: Tensor, weight: Tensor) -> Tensor:
@@ -156,24 +210,23 @@ class UnicycleNavigationScenario(BaseScenario):
         self,
         batch_dim: int,
         device: torch.device,
+        game: str = "paper",
         horizon: int = 100,
         n_agents: int = 7,
         instance_seeds: int | Sequence[int] | None = None,
         random_pool_size: int = 4096,
         comm_radius: float = 0.5,
-        max_acceleration: float = 3.0,
-        max_turn_rate: float = 2.0,
         proximity_weight: float = NavigationProblem.beta,
+        observe_time: bool = False,
     ) -> World:
+        self.game = navigation_game(game)
+        if not isinstance(observe_time, bool):
+            raise ValueError(f"unicycle_navigation observe_time={observe_time!r}: expected true or false")
+        self.observe_time = observe_time
         if n_agents < 2:
             raise ValueError(f"unicycle_navigation n_agents={n_agents!r}: expected at least 2 robots")
         if not comm_radius >= 0:
             raise ValueError(f"unicycle_navigation comm_radius={comm_radius!r}: expected a distance >= 0")
-        if not (max_acceleration > 0 and max_turn_rate > 0):
-            raise ValueError(
-                f"unicycle_navigation max_acceleration={max_acceleration!r}, max_turn_rate="
-                f"{max_turn_rate!r}: expected bounds > 0"
-            )
         if not proximity_weight >= 0:
             raise ValueError(f"unicycle_navigation proximity_weight={proximity_weight!r}: expected a weight >= 0")
         self.random_mode = instance_seeds is None
@@ -186,7 +239,7 @@ class UnicycleNavigationScenario(BaseScenario):
             if not seeds:
                 raise ValueError("unicycle_navigation instance_seeds=[]: expected a seed, a list of seeds or null")
         problems, sides = zip(
-            *(random_instance(n_agents, seed, horizon=horizon, beta=proximity_weight) for seed in seeds)
+            *(self.game.instance(n_agents, seed, horizon=horizon, beta=proximity_weight) for seed in seeds)
         )
         self.bank_starts = torch.stack([p.x0 for p in problems]).to(device)  # [I, N, 4]
         self.bank_goals = torch.stack([p.goals for p in problems]).to(device)
@@ -194,6 +247,7 @@ class UnicycleNavigationScenario(BaseScenario):
         # The game's weights, d_prox, beta and dt: those of the instances DP-iLQR solves.
         self.problem = problems[0]
         self.horizon = horizon
+        self.n_agents = n_agents
         self.comm_radius = comm_radius
         self.reward_scale = 1.0 / (horizon * self.arena_side**2)
         # VMAS shows at least +-viewer_zoom^2 around the origin (more if the robots are further out).
@@ -209,7 +263,7 @@ class UnicycleNavigationScenario(BaseScenario):
                     collide=False,
                     dynamics=Static(),
                     action_size=2,
-                    u_range=[max_acceleration, max_turn_rate],
+                    u_range=[self.game.max_acceleration, self.game.max_turn_rate],
                     color=Color.GRAY,
                 )
             )
@@ -261,7 +315,11 @@ class UnicycleNavigationScenario(BaseScenario):
         # Built once per step for every robot, then sliced: VMAS asks agent by agent.
         if self._view is None:
             self._view = {
-                **observe(self.state, self.goals, self.comm_radius),
+                **observe(self.state, self.goals, self.comm_radius, self.game.body_frame),
+                # Time to go, (K - k) / K: a feature the gains may depend on but no gain multiplies.
+                "own_features": ((self.horizon - self.time) / self.horizon).float()[:, None, None].expand(
+                    -1, self.n_agents, 1
+                ),
                 "min_distance": nearest_distances(self.problem, self.state).float(),
                 "goal_distance": torch.linalg.vector_norm(self.state[..., :2] - self.goals[..., :2], dim=-1).float(),
                 "game_state": game_state(self.state, self.goals).float(),
@@ -270,7 +328,8 @@ class UnicycleNavigationScenario(BaseScenario):
 
     def observation(self, agent: Agent) -> dict[str, Tensor]:
         view, i = self._step_view(), self.agent_index[agent.name]
-        return {key: view[key][:, i] for key in ("own_state", "neighbour_states", "neighbour_mask")}
+        keys = ("own_state", "neighbour_states", "neighbour_mask", *(("own_features",) if self.observe_time else ()))
+        return {key: view[key][:, i] for key in keys}
 
     def reward(self, agent: Agent) -> Tensor:
         return (-self.reward_scale * self.stage_cost[:, self.agent_index[agent.name]]).float()

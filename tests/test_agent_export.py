@@ -37,7 +37,7 @@ from test_plugin import tiny_experiment_config
 REPO = Path(__file__).resolve().parents[1]
 GAMES = {  # layout: (committed policy file, task, group, task overrides of the untrained policy)
     "pursuit_evasion": ("policies/mappo/attention_gain/pursuer.pt", "gaingain/simple_tag_3v3", "pursuer", {}),
-    "structured": ("policies/navigation/robots.pt", "gaingain/unicycle_navigation", "robots", {"n_agents": 4}),
+    "structured": ("policies/navigation/grid/robots.pt", "gaingain/unicycle_navigation", "robots", {"n_agents": 4}),
 }
 TOLERANCE = 1e-5
 BATCH = 12

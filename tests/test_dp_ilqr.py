@@ -9,6 +9,8 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
     NavigationProblem,
     dp_ilqr,
     ilqr,
+    paper_instance,
+    PAPER_MIN_SEPARATION,
     random_instance,
     trajectory_metrics,
     unicycle_step,
@@ -109,6 +111,34 @@ def test_random_instance_keeps_starts_and_goals_apart(n_agents):
         assert points[:, :2].abs().max() <= side / 2
         distances = torch.pdist(points[:, :2])
         assert distances.min() >= problem.d_prox
+
+
+@pytest.mark.parametrize("n_agents", [2, 7, 15])
+def test_paper_instance_is_uniform_in_a_square_of_side_n_with_starts_apart(n_agents):
+    problem, side = paper_instance(n_agents, seed=5)
+    assert side == n_agents
+    for points in (problem.x0, problem.goals):
+        assert points[:, :2].abs().max() <= side / 2
+        assert torch.pdist(points[:, :2]).min() >= PAPER_MIN_SEPARATION
+        assert not points[:, 2:].any(), "at rest, heading 0"
+    assert torch.equal(problem.M, torch.eye(4, dtype=DTYPE)) and torch.equal(problem.M_terminal, 100 * problem.M)
+    again, _ = paper_instance(n_agents, seed=5)
+    other, _ = paper_instance(n_agents, seed=6)
+    assert torch.equal(again.x0, problem.x0) and not torch.equal(other.x0, problem.x0)
+
+
+def test_paper_instance_spreads_over_the_whole_square():
+    # Uniform in the square: the starts' mean is near the centre and they reach its corners.
+    starts = torch.cat([paper_instance(7, seed)[0].x0[:, :2] for seed in range(200)])
+    assert starts.mean(0).abs().max() < 0.2
+    for corner in ([-3.5, -3.5], [-3.5, 3.5], [3.5, -3.5], [3.5, 3.5]):
+        assert torch.linalg.vector_norm(starts - torch.tensor(corner, dtype=DTYPE), dim=-1).min() < 0.3
+
+
+def test_paper_instance_refuses_a_separation_that_does_not_fit():
+    # Two points of a 3 m square are at most 4.24 m apart.
+    with pytest.raises(ValueError, match="3 points 5.0 m apart do not fit in a square of side 3.0 m"):
+        paper_instance(3, seed=0, min_separation=5.0)
 
 
 def test_single_robot_reaches_goal_with_monotone_cost():

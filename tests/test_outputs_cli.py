@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from benchmarl_gaingain.experiments import lqr, navigation, perimeter, robustness
+from benchmarl_gaingain.tasks.unicycle_navigation import GAMES
 from benchmarl_gaingain.transfer import robotarium
 
 
@@ -34,7 +35,7 @@ def test_quick_runs_never_write_into_the_full_runs_folders():
         (lqr.default_out(quick=True), lqr.default_out(quick=False)),
         (robustness.default_out(policies, quick=True), robustness.default_out(policies, quick=False)),
         (robotarium.default_out(quick=True), robotarium.default_out(quick=False)),
-        *zip(navigation.default_dirs(quick=True), navigation.default_dirs(quick=False)),
+        *(pair for game in GAMES for pair in zip(navigation.default_dirs(game, True), navigation.default_dirs(game, False))),
         *zip(perimeter.default_dirs(quick=True), perimeter.default_dirs(quick=False)),
     ]
     for quick, full in pairs:
@@ -49,6 +50,9 @@ SECOND_RUNS = {
     "navigation compare": (navigation, ["compare", "--quick", "--results-dir", "OUT", "--policy-dir", "POLICIES"],
                            "comparison.png", "compare"),
     "navigation scalability": (navigation, ["scalability", "--results-dir", "OUT"], "scalability.json", "scalability"),
+    "navigation per size": (navigation, ["scalability-per-size", "--results-dir", "OUT", "--policy-dir", "POLICIES"],
+                            "scalability_per_size.png", "scalability_per_size"),
+    "navigation sweep": (navigation, ["sweep", "--results-dir", "OUT"], "sweep.csv", "sweep"),
     "perimeter": (perimeter, ["--quick", "--results-dir", "OUT", "--policy-dir", "POLICIES"], "evaluation.csv", "run"),
     "robotarium": (robotarium, ["--policies", "policies/mappo/attention_gain", "--quick", "--out", "OUT"],
                    "transfer.csv", "run"),
@@ -77,8 +81,12 @@ def test_a_second_run_into_a_folder_with_results_needs_overwrite(case, tmp_path,
 
 @pytest.mark.parametrize(
     "module, arguments, earlier, work",
-    [(navigation, ["compare"], "robots.pt", "compare"), (perimeter, [], "mlp/scout.pt", "run")],
-    ids=["navigation", "perimeter"],
+    [
+        (navigation, ["compare"], "robots.pt", "compare"),
+        (navigation, ["scalability-per-size"], "per_size/4_robots/robots.pt", "scalability_per_size"),
+        (perimeter, [], "mlp/scout.pt", "run"),
+    ],
+    ids=["navigation", "navigation per size", "perimeter"],
 )
 def test_a_run_that_would_replace_policy_files_needs_overwrite(module, arguments, earlier, work, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(module, work, claimed)

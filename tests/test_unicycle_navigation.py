@@ -3,6 +3,7 @@ communication graph of the observations, batched instances, BenchMARL/hydra wiri
 experiment functions on a tiny setting."""
 
 import math
+from dataclasses import replace
 
 import pandas as pd
 import pytest
@@ -11,11 +12,12 @@ from benchmarl.environments import task_config_registry
 from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import step_mdp
 
-from benchmarl_gaingain.baselines.dp_ilqr import DTYPE, random_instance
+from benchmarl_gaingain.baselines.dp_ilqr import DTYPE, paper_instance, random_instance
 from benchmarl_gaingain.experiments import navigation
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.tasks.registry import STATE
 from benchmarl_gaingain.tasks.unicycle_navigation import (
+    GAMES,
     GROUP,
     observe,
     TASK_NAME,
@@ -45,38 +47,38 @@ def make_env(num_envs: int, **config):
     return task.get_env_fun(num_envs=num_envs, continuous_actions=True, seed=0, device="cpu")()
 
 
-def forward_controls(n_envs: int, n_agents: int, horizon: int) -> torch.Tensor:
-    """[B, K, N, 2] controls within the bounds that keep robots moving, so that pairs meet."""
-    config = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml().config
-    bounds = torch.tensor([config["max_acceleration"], config["max_turn_rate"]])
-    generator = torch.Generator().manual_seed(0)
-    us = (2 * torch.rand(n_envs, horizon, n_agents, 2, generator=generator) - 1) * bounds
-    us[..., 0] = us[..., 0].abs().clamp(max=2.0)
-    return us
+def homing_controls(game: str, state: torch.Tensor) -> torch.Tensor:
+    """[B, N, 2] controls within the game's bounds that drive every robot towards the origin at
+    about 1 m/s, so that pairs meet whatever the instance."""
+    bounds = torch.tensor([GAMES[game].max_acceleration, GAMES[game].max_turn_rate])
+    bearing = torch.atan2(-state[..., 1], -state[..., 0]) - state[..., 3]
+    turn = torch.atan2(torch.sin(bearing), torch.cos(bearing))  # wrapped to (-pi, pi]
+    return torch.maximum(torch.minimum(torch.stack((1.0 - state[..., 2], 2 * turn), -1).float(), bounds), -bounds)
 
 
-@pytest.mark.parametrize("proximity_weight", [200.0, 1.0e4])
-def test_dynamics_and_reward_are_dp_ilqr_rollout_and_cost(proximity_weight):
+@pytest.mark.parametrize("game, proximity_weight", [("paper", 200.0), ("grid", 200.0), ("grid", 1.0e4)])
+def test_dynamics_and_reward_are_dp_ilqr_rollout_and_cost(game, proximity_weight):
     seeds, n_agents = [3, 4, 5], 7
-    env = make_env(len(seeds), instance_seeds=seeds, n_agents=n_agents, proximity_weight=proximity_weight)
+    env = make_env(len(seeds), game=game, instance_seeds=seeds, n_agents=n_agents, proximity_weight=proximity_weight)
     horizon = env.scenario.horizon
-    us = forward_controls(len(seeds), n_agents, horizon)
     td = env.reset()
-    states, rewards, game_costs = [env.scenario.state.clone()], [], []
+    states, controls, rewards, game_costs = [env.scenario.state.clone()], [], [], []
     for k in range(horizon):
-        td[GROUP, "action"] = us[:, k]
+        controls.append(homing_controls(game, env.scenario.state))
+        td[GROUP, "action"] = controls[-1]
         td = env.step(td)
         states.append(env.scenario.state.clone())
         rewards.append(td["next", GROUP, "reward"].squeeze(-1))
         game_costs.append(td["next", GROUP, "info", "game_cost"].squeeze(-1))
         assert td["next", "done"].all() == (k == horizon - 1)
         td = step_mdp(td)
-    states = torch.stack(states, dim=1)  # [B, K + 1, N, 4]
+    states, us = torch.stack(states, dim=1), torch.stack(controls, dim=1)  # [B, K + 1, N, 4], [B, K, N, 2]
     returns, total_game_costs = torch.stack(rewards, 1).sum(1), torch.stack(game_costs, 1).sum(1)  # [B, N]
 
     violations = 0
     for b, seed in enumerate(seeds):
-        problem, side = random_instance(n_agents, seed, horizon=horizon, beta=proximity_weight)
+        instance = {"paper": paper_instance, "grid": random_instance}[game]
+        problem, side = instance(n_agents, seed, horizon=horizon, beta=proximity_weight)
         xs = problem.rollout(us[b].to(DTYPE))
         torch.testing.assert_close(states[b], xs, rtol=0, atol=1e-10)
         costs = problem.agent_costs(xs, us[b].to(DTYPE))
@@ -91,7 +93,7 @@ def test_observations_mask_robots_beyond_comm_radius():
     # Robot 1 is 0.3 m ahead of robot 0, robot 2 is 2 m away; robot 1 faces +y at 1 m/s.
     state = torch.tensor([[[0.0, 0.0, 0.0, 0.0], [0.3, 0.0, 1.0, math.pi / 2], [2.0, 0.0, 0.5, 1.0]]], dtype=DTYPE)
     goals = torch.tensor([[[1.0, 0.0, 0.0, 0.0], [0.3, 1.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]]], dtype=DTYPE)
-    obs = observe(state, goals, comm_radius=0.5)
+    obs = observe(state, goals, comm_radius=0.5, body_frame=True)
     torch.testing.assert_close(obs["neighbour_mask"][0], torch.tensor([[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]]))
     # Robot 0's frame is the world frame: robot 1 at +0.3 m ahead, moving to the left at 1 m/s.
     torch.testing.assert_close(obs["neighbour_states"][0, 0, 0], torch.tensor([0.3, 0.0, 0.0, 1.0]))
@@ -101,31 +103,55 @@ def test_observations_mask_robots_beyond_comm_radius():
 
     moved = state.clone()
     moved[0, 2, :2] = torch.tensor([-1.0, 3.0])  # anywhere beyond r_comm of robots 0 and 1
-    moved_obs = observe(moved, goals, comm_radius=0.5)
+    moved_obs = observe(moved, goals, comm_radius=0.5, body_frame=True)
     for key in obs:
         assert torch.equal(obs[key][:, :2], moved_obs[key][:, :2]), key
 
+    # The paper's world frame: differences of states, own state relative to the goal.
+    world = observe(state, goals, comm_radius=0.5, body_frame=False)
+    torch.testing.assert_close(world["neighbour_mask"], obs["neighbour_mask"])
+    torch.testing.assert_close(world["neighbour_states"][0, 1, 0], (state[0, 0] - state[0, 1]).float())
+    torch.testing.assert_close(world["own_state"][0], (state[0] - goals[0]).float())
+    assert not world["neighbour_states"][0, 0, 1].any() and not world["neighbour_states"][0, 2].any()
+    moved_world = observe(moved, goals, comm_radius=0.5, body_frame=False)
+    for key in world:
+        assert torch.equal(world[key][:, :2], moved_world[key][:, :2]), key
 
-def test_observations_and_critic_state_are_those_of_the_game_state():
+
+@pytest.mark.parametrize("game", sorted(GAMES))
+@pytest.mark.parametrize("observe_time", [False, True])
+def test_observations_and_critic_state_are_those_of_the_game_state(game, observe_time):
     task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml()
-    task.config.update(instance_seeds=[0, 1], n_agents=5)
+    task.config.update(game=game, instance_seeds=[0, 1], n_agents=5, observe_time=observe_time)
     env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=0, device="cpu")()
     env = TransformedEnv(env, Compose(*task.get_env_transforms(env)))
     td = env.rollout(3, policy=None, break_when_any_done=False)[:, -1]["next"]
     scenario = env.base_env.scenario
-    expected = observe(scenario.state, scenario.goals, comm_radius=0.5)
+    expected = observe(scenario.state, scenario.goals, comm_radius=0.5, body_frame=GAMES[game].body_frame)
     for key, value in expected.items():
         assert torch.equal(td[GROUP, "observation", key], value), key
+    observed = set(td[GROUP, "observation"].keys())
+    assert ("own_features" in observed) == observe_time
+    if observe_time:  # the time to go after 3 steps
+        torch.testing.assert_close(td[GROUP, "observation", "own_features"], torch.full((2, 5, 1), 1 - 3 / 100))
     # The critic's global state: every robot's world-frame game state, then the elapsed fraction.
-    world = td[STATE][:, :-1].view(2, 5, 7)
+    world = td[STATE][:, :-1].view(2, 5, 8)
     torch.testing.assert_close(world[..., :2], (scenario.state[..., :2] - scenario.goals[..., :2]).float())
     torch.testing.assert_close(world[..., 2:5], scenario.state[..., :3].float())
+    torch.testing.assert_close(world[..., 7], (scenario.state[..., 3] - scenario.goals[..., 3]).float())
     torch.testing.assert_close(td[STATE][:, -1], torch.full((2,), 3 / scenario.horizon))
+
+
+@pytest.mark.parametrize("game", sorted(GAMES))
+def test_control_bounds_are_the_games(game):
+    env = make_env(1, game=game, instance_seeds=[0], n_agents=2)
+    for agent in env.scenario.world.agents:
+        assert list(agent.u_range) == [GAMES[game].max_acceleration, GAMES[game].max_turn_rate]
 
 
 def test_batched_envs_play_their_instances_and_random_mode_draws_from_the_pool():
     seeds = [7, 8]
-    env = make_env(4, instance_seeds=seeds, n_agents=4)
+    env = make_env(4, game="grid", instance_seeds=seeds, n_agents=4)
     env.reset()
     for e in range(4):
         problem, _ = random_instance(4, seeds[e % 2])
@@ -139,7 +165,7 @@ def test_batched_envs_play_their_instances_and_random_mode_draws_from_the_pool()
     assert torch.equal(env.scenario.state[[0, 2, 3]], moved[[0, 2, 3]]) and env.scenario.time[1] == 0
 
     pool = 3
-    env = make_env(16, n_agents=20, random_pool_size=pool)
+    env = make_env(16, game="grid", n_agents=20, random_pool_size=pool)
     env.reset()
     starts = torch.stack([random_instance(20, seed)[0].x0 for seed in range(pool)])
     drawn = (env.scenario.state.unsqueeze(1) == starts).all(-1).all(-1)  # [B, pool]
@@ -152,6 +178,10 @@ def test_invalid_config_names_the_field():
         make_env(1, n_agents=1)
     with pytest.raises(ValueError, match="instance_seeds"):
         make_env(1, instance_seeds=[])
+    with pytest.raises(ValueError, match=r"game='papers': expected one of \['grid', 'paper'\]"):
+        make_env(1, game="papers")
+    with pytest.raises(ValueError, match="observe_time=1"):
+        make_env(1, observe_time=1)
 
 
 def test_task_composes_through_hydra_and_mappo_trains_one_iteration(registered, tmp_path):
@@ -182,13 +212,17 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
         ilqr_budgets=(1, 2),
         scalability_agents=(4, 7),
         scalability_instances=2,
+        sweep_iterations=1,
     )
     results, policies = tmp_path / "results", tmp_path / "policies"
     comparison = navigation.compare(settings, results, policies, command="test")
     table = navigation.scalability(settings, results, policies, command="test")
+    swept = navigation.sweep(settings, results, command="test")
+    per_size = navigation.scalability_per_size(replace(settings, scalability_agents=(3,)), results, policies, "test")
 
     for name in ("comparison.csv", "comparison.png", "trajectories.png", "comparison.json", "scalability.csv",
-                 "scalability.png", "scalability.json"):
+                 "scalability.png", "scalability.json", "sweep.csv", "sweep.png", "sweep.json",
+                 "scalability_per_size.csv", "scalability_per_size.png", "scalability_per_size.json"):
         assert (results / name).is_file(), name
     assert (policies / f"{GROUP}.pt").is_file()
     saved = pd.read_csv(results / "comparison.csv")
@@ -200,8 +234,19 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
     # The same policy on the same instances: the scalability row of 7 robots is the last
     # evaluation of training.
     final = comparison[comparison.method == "attention_gain"].iloc[-1]
-    seven = table[table.n_agents == 7].iloc[0]
+    seven = table[(table.n_agents == 7) & (table.method == "attention_gain")].iloc[0]
     assert seven.normalized_cost_mean == pytest.approx(final.normalized_cost_mean)
+    # DP-iLQR at every size, on the instances ours played; the two scales differ by L^2 = N^2.
+    assert sorted(table.groupby("n_agents").method.apply(sorted).map(tuple).unique()) == [("attention_gain", "dp_ilqr")]
+    for row in table.itertuples():  # the paper's game: L = N for every instance
+        assert row.arena_side == row.n_agents
+        assert row.per_agent_cost_mean == pytest.approx(row.normalized_cost_mean * row.n_agents**2)
+    for row in comparison.itertuples():
+        assert row.per_agent_cost_mean == pytest.approx(row.normalized_cost_mean * 7**2)
+    assert list(per_size.method) == ["attention_gain", "dp_ilqr"] and (per_size.n_agents == 3).all()
+    assert (policies / "per_size" / "3_robots" / f"{GROUP}.pt").is_file()
+    assert list(swept.variant.unique()) == list(navigation.SWEEP_VARIANTS)
+    assert swept.groupby("variant").iteration.max().eq(settings.sweep_iterations).all()
     for name in ("comparison.json", "scalability.json"):
         record = strict_json((results / name).read_text())
         assert record["command"] == "test" and record["seed"] == 0 and record["versions"]["vmas"]

@@ -248,6 +248,59 @@ def random_instance(
     return problem, side
 
 
+
+# The authors' navigation scripts draw starts and goals with dpilqr.random_setup(rel_dist=2.0,
+# var=N / 2, random=True): uniform in [-N/2, N/2]^2, with random=True skipping the 2 m separation
+# that rel_dist asks for. paper_instance keeps both: uniform draws, rejected until 2 m apart.
+PAPER_MIN_SEPARATION = 2.0
+
+
+def paper_instance(
+    n_agents: int, seed: int, min_separation: float = PAPER_MIN_SEPARATION, **problem_options
+) -> tuple[NavigationProblem, float]:
+    """The paper's instances (the authors' code): starts and goals uniform in the square of side
+    L = N centred on the origin, every two starts (and every two goals) at least
+    ``min_separation`` apart, every robot at rest with heading 0 at its start and at its goal;
+    the weights M = I (heading included), M_K = 100 I, R = I unless ``problem_options`` say
+    otherwise. Returns (problem, arena side L).
+
+    Each point is drawn uniformly and redrawn while it is too close to one already placed; a
+    start over (a fresh set) follows 100 failed draws, so the points are uniform on the
+    admissible set. Raises if 1000 fresh sets fail (the separation does not fit the arena).
+    """
+    if n_agents < 1:
+        raise ValueError(f"paper_instance n_agents={n_agents!r}: expected at least one robot")
+    side = float(n_agents)
+    rng = np.random.default_rng(seed)
+
+    def sample_points() -> np.ndarray:
+        for _ in range(1000):
+            points: list[np.ndarray] = []
+            for _ in range(100 * n_agents):
+                point = rng.uniform(-0.5 * side, 0.5 * side, size=2)
+                if all(np.hypot(*(point - other)) >= min_separation for other in points):
+                    points.append(point)
+                    if len(points) == n_agents:
+                        return np.stack(points)
+        raise ValueError(
+            f"paper_instance: {n_agents} points {min_separation} m apart do not fit in a square of side {side} m"
+        )
+
+    starts, goal_positions = sample_points(), sample_points()
+    zeros = np.zeros((n_agents, 2))
+    options = {
+        "M": torch.eye(STATE_DIM, dtype=DTYPE),
+        "M_terminal": 100.0 * torch.eye(STATE_DIM, dtype=DTYPE),
+        **problem_options,
+    }
+    problem = NavigationProblem(
+        x0=torch.as_tensor(np.column_stack((starts, zeros)), dtype=DTYPE),
+        goals=torch.as_tensor(np.column_stack((goal_positions, zeros)), dtype=DTYPE),
+        **options,
+    )
+    return problem, side
+
+
 @dataclass(frozen=True)
 class ILQRSettings:
     """iLQR stopping rule and Levenberg-Marquardt schedule.

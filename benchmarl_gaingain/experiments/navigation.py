@@ -1,33 +1,51 @@
 """The navigation experiments of the paper's Section ``subsec:ilqr_results``.
 
-    python -m benchmarl_gaingain.experiments.navigation compare [--quick]
-    python -m benchmarl_gaingain.experiments.navigation scalability [--quick]
+    python -m benchmarl_gaingain.experiments.navigation compare [--game paper|grid] [--quick]
+    python -m benchmarl_gaingain.experiments.navigation scalability [--game paper|grid] [--quick]
+    python -m benchmarl_gaingain.experiments.navigation scalability-per-size [--game paper|grid] [--quick]
+    python -m benchmarl_gaingain.experiments.navigation sweep [--game paper|grid] [--quick]
+
+``--game`` is the task's preset (``tasks/unicycle_navigation.py``, GAMES): ``paper`` (default,
+the paper's game) or ``grid`` (the project's first game). Each game has its own folders,
+results/navigation/<game>/ and policies/navigation/<game>/.
 
 ``compare`` (Figs. dp_ilqr_example and dp_ilqr_animation): trains attention_gain with MAPPO
-(BenchMARL's Experiment API; MLP critic of the global state, one value per robot)
-on random instances of the 7-robot game of ``tasks/unicycle_navigation.py``. Before training and
-after every iteration, the deterministic policy plays a fixed set of evaluation instances (one
-batched env). DP-iLQR solves the same instances with a budget of t iLQR iterations per
-sub-problem, t = 1, 2, ...: its cost after t solver iterations. Writes comparison.csv,
-comparison.png, trajectories.png and comparison.json, and saves the policy (state_dict with the
-model, critic, algorithm and task configs, through ``policy_io.export_group_policies``) as
-policies/navigation/robots.pt.
+(BenchMARL's Experiment API; MLP critic of the global state, one value per robot) on random
+instances of the 7-robot game: model-free, one policy for every instance. Deviations from
+BenchMARL's defaults, for the reasons in ``Settings``: gamma = 1, the time to go observed, an
+exploration scale of 0.3. Before training and after every iteration, the deterministic policy
+plays a fixed set of evaluation instances (one batched env). DP-iLQR solves the same instances
+with a budget of t iLQR iterations per sub-problem, t = 1, 2, ... (tolerance 1e-6): its cost
+after t solver iterations. Writes comparison.csv, comparison.png, trajectories.png and
+comparison.json (with ours' gap to DP-iLQR at iteration 100 and at the end), and saves the policy
+(state_dict with the model, critic, algorithm and task configs, through
+``policy_io.export_group_policies``) as policies/navigation/<game>/robots.pt.
 
 ``scalability`` (Fig. scalability, Table scalability): the saved 7-robot policy, unchanged, on 4,
-7, 8, 10 and 15 robots, 20 random instances each. Writes scalability.csv, scalability.png and
-scalability.json and prints the table next to the paper's numbers.
+7, 8, 10 and 15 robots, 20 random instances each, beside DP-iLQR on the same instances. Writes
+scalability.csv, scalability.png and scalability.json and prints the table, with the paper's
+numbers beside the per-agent cost (their scale; the paper retrains ours per instance).
+
+``scalability-per-size``: the paper's protocol, labelled so: a policy trained for each team size
+(the same MAPPO settings and iterations as compare's), evaluated on the same instances of that
+size beside DP-iLQR. Writes scalability_per_size.csv/png/json; policies go to
+policies/navigation/<game>/per_size/<N>_robots/robots.pt. (The paper retrains per instance.)
+
+``sweep``: short trainings (``sweep_iterations``) of the variants in SWEEP_VARIANTS (discount,
+time to go, exploration scale), scored like compare's, beside converged DP-iLQR. Writes
+sweep.csv, sweep.png and sweep.json.
 
 Both methods are scored by the same code on the same instances: a plan (its controls) is rolled
 out by ``NavigationProblem.rollout`` and costed by ``NavigationProblem.agent_costs`` (the env's
-reward is minus that cost over K L^2; the tests check it). The normalised cost of an instance is
-mean_i J_i / L^2 with L the arena side: quadratic costs grow with squared distances, and the
-arena grows with N at constant density (L = 2 ceil(sqrt N) m), so the normalised cost of a good
-policy stays of the same order for every N. Evaluation instances have seeds from 1_000_000 on,
+reward is minus that cost over K L^2; the tests check it). Two scales are reported per instance:
+the normalised cost mean_i J_i / L^2 with L the arena side (quadratic costs grow with squared
+distances, so it stays of the same order for every N), and the per-agent cost mean_i J_i, the
+authors' normalisation and the paper's scale. Evaluation instances have seeds from 1_000_000 on,
 disjoint from the training pool (seeds below the task's random_pool_size).
 
-``--quick`` is a small setting (under 3 minutes on 2 cores, for CI) that writes under
-results/navigation/quick/ and policies/navigation/quick/, never over the full results. Files of
-an earlier run (results, and compare's policy) are replaced only with ``--overwrite``.
+``--quick`` is a small setting (under 3 minutes on 2 cores, for CI) that writes under the game's
+quick/ subfolders, never over the full results. Files of an earlier run (results, and compare's
+policy) are replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -66,6 +84,7 @@ from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
 from benchmarl_gaingain.tasks.unicycle_navigation import (
+    GAMES,
     GROUP,
     TASK_NAME,
     UnicycleNavigationClass,
@@ -76,6 +95,8 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
 from benchmarl_gaingain.versions import package_versions
 
 TRAINING_AGENTS = 7
+# DP-iLQR's stopping tolerance (relative cost decrease), that of the authors' baseline script.
+ILQR_TOLERANCE = 1e-6
 EVALUATION_SEED_OFFSET = 1_000_000
 RESULTS = Path("results/navigation")
 POLICIES = Path("policies/navigation")
@@ -83,13 +104,22 @@ POLICIES = Path("policies/navigation")
 OUTPUT_FILES = {
     "compare": ("comparison.csv", "comparison.png", "trajectories.png", "comparison.json"),
     "scalability": ("scalability.csv", "scalability.png", "scalability.json"),
+    "scalability-per-size": ("scalability_per_size.csv", "scalability_per_size.png", "scalability_per_size.json"),
+    "sweep": ("sweep.csv", "sweep.png", "sweep.json"),
 }
-# Table scalability of the paper: normalised cost, mean and std over 20 instances.
+# Table scalability of the paper: mean_i J_i (per-agent total cost, no arena term), mean and std
+# over 20 instances, ours trained per instance.
 PAPER_SCALABILITY = {4: (277, 116), 7: (241, 103), 8: (308, 134), 10: (248, 84), 15: (290, 73)}
 
 
 @dataclass(frozen=True)
 class Settings:
+    game: str = "paper"  # the task's preset (tasks/unicycle_navigation.py, GAMES)
+    # The time to go in every robot's own features: a time-invariant policy cannot plan for the
+    # terminal cost M_K at step K.
+    observe_time: bool = True
+    # BenchMARL's default 0.99 discounts the terminal term (100 M at step 100) by 0.37.
+    gamma: float = 1.0
     iterations: int = 100  # the paper's 100 training iterations
     envs: int = 60  # frames per iteration = envs * K: every env plays one whole game
     epochs: int = 5  # PPO passes over each iteration's frames
@@ -102,6 +132,7 @@ class Settings:
     ilqr_budgets: tuple[int, ...] = (*range(1, 11), ILQRSettings.max_iterations)
     scalability_agents: tuple[int, ...] = (4, 7, 8, 10, 15)
     scalability_instances: int = 20
+    sweep_iterations: int = 20  # per variant of ``sweep``
     seed: int = 0
 
 
@@ -114,6 +145,7 @@ QUICK = Settings(
     evaluation_instances=4,
     ilqr_budgets=(1, 2, 3),
     scalability_instances=3,
+    sweep_iterations=2,
 )
 
 
@@ -150,15 +182,20 @@ def instance_plans(task: UnicycleNavigationClass, controls: Sequence[torch.Tenso
 
 def scores(plans: Sequence[Plan]) -> dict[str, float]:
     """Normalised cost, collision-constraint violations and goal reaching over instances."""
-    costs = np.array([p.problem.agent_costs(p.xs, p.us).mean().item() / p.side**2 for p in plans])
+    per_agent = np.array([p.problem.agent_costs(p.xs, p.us).mean().item() for p in plans])
+    costs = per_agent / np.array([p.side**2 for p in plans])
     metrics = [trajectory_metrics(p.problem, p.xs) for p in plans]
     violations = np.array([m.violations for m in metrics])
     return {
         "normalized_cost_mean": costs.mean(),
         "normalized_cost_std": costs.std(),
+        # The authors' normalisation (their scalability_table.py): mean_i J_i, no arena term.
+        "per_agent_cost_mean": per_agent.mean(),
+        "per_agent_cost_std": per_agent.std(),
         "violations_mean": violations.mean(),
         "violations_std": violations.std(),
         "goal_reached_rate": np.mean([m.goal_reached.double().mean().item() for m in metrics]),
+        "final_goal_distance_mean": np.mean([m.goal_distances.mean().item() for m in metrics]),
         "min_distance": min(m.min_distance for m in metrics),
     }
 
@@ -213,6 +250,7 @@ def experiment_config(settings: Settings, folder: str, horizon: int) -> Experime
     config.on_policy_n_minibatch_iters = settings.epochs
     config.on_policy_minibatch_size = settings.minibatch_size
     config.lr = settings.lr
+    config.gamma = settings.gamma
     # IterationEvaluator scores fixed instances instead of BenchMARL's random test episodes.
     config.evaluation = False
     config.loggers = []
@@ -229,7 +267,7 @@ def solve_dp_ilqr(problems: Sequence[tuple[NavigationProblem, float]], budgets: 
         for budget in sorted(budgets):
             plans, seconds = [], 0.0
             for problem, side in problems:
-                result = dp_ilqr(problem, settings=ILQRSettings(max_iterations=budget))
+                result = dp_ilqr(problem, settings=ILQRSettings(max_iterations=budget, tol=ILQR_TOLERANCE))
                 plans.append(Plan(problem, side, result.us))
                 seconds += result.seconds
                 progress.update()
@@ -261,13 +299,17 @@ def _draw_paths(ax, plan: Plan, title: str) -> None:
 
 
 def plot_trajectories(panels: Sequence[tuple[str, Plan]], path: Path) -> None:
-    """Per method (row): paths with goals and final discs, speed over time, and the margin
-    min_j d_ij - d_prox over time (negative inside another robot's disc)."""
-    figure = Figure(figsize=(15, 4.5 * len(panels)), layout="constrained")
-    for (title, plan), (paths, speed, margin) in zip(panels, figure.subplots(len(panels), 3, squeeze=False)):
+    """Per method (row): paths with goals and final discs, distance to goal over time, speed over
+    time, and the margin min_j d_ij - d_prox over time (negative inside another robot's disc)."""
+    figure = Figure(figsize=(20, 4.5 * len(panels)), layout="constrained")
+    for (title, plan), (paths, goal, speed, margin) in zip(panels, figure.subplots(len(panels), 4, squeeze=False)):
         _draw_paths(paths, plan, title)
         time_axis = np.arange(plan.xs.shape[0]) * plan.problem.dt
         nearest = nearest_distances(plan.problem, plan.xs)  # [K + 1, N]
+        goal_distance = torch.linalg.vector_norm(plan.xs[..., :2] - plan.problem.goals[:, :2], dim=-1)
+        goal.plot(time_axis, goal_distance.numpy(), lw=1)
+        goal.axhline(0.1, color="black", ls="--", lw=1)  # trajectory_metrics' goal radius
+        goal.set(xlabel="time [s]", ylabel="|p_i - g_i| [m]", title="distance to goal (0.1 m: reached)")
         speed.plot(time_axis, plan.xs[..., 2].numpy(), lw=1)
         speed.set(xlabel="time [s]", ylabel="speed v [m/s]", title="speed")
         margin.plot(time_axis, (nearest - plan.problem.d_prox).numpy(), lw=1)
@@ -295,35 +337,45 @@ def _write_json(path: Path, command: str, settings: Settings, **content) -> None
     write_json(path, {**record, **content})
 
 
-def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
-    """Trains the policy (saved as ``<policy_dir>/robots.pt``), runs DP-iLQR on the same
-    instances and writes the comparison files."""
-    start = time.perf_counter()
+def train(
+    settings: Settings, folder: str, n_agents: int = TRAINING_AGENTS
+) -> tuple[Experiment, IterationEvaluator]:
+    """Trains attention_gain with MAPPO on random instances of ``settings.game`` with
+    ``n_agents`` robots, scoring it on the evaluation instances after every iteration."""
     training_task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml()
-    training_task.config["n_agents"] = TRAINING_AGENTS
+    training_task.config.update(n_agents=n_agents, game=settings.game, observe_time=settings.observe_time)
     horizon = training_task.config["max_steps"]
-    seeds = evaluation_seeds(settings.evaluation_instances)
     evaluator = IterationEvaluator(
-        navigation_task(training_task.config, TRAINING_AGENTS, seeds), settings.envs * horizon
+        navigation_task(training_task.config, n_agents, evaluation_seeds(settings.evaluation_instances)),
+        settings.envs * horizon,
     )
     algorithm = MappoConfig.get_from_yaml()
     # Every robot has its own cost: BenchMARL's shared MAPPO critic gives the whole group one value.
     algorithm.share_param_critic = False
     algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
+    experiment = Experiment(
+        task=training_task,
+        algorithm_config=algorithm,
+        model_config=AttentionGainConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=settings.seed,
+        config=experiment_config(settings, folder, horizon),
+        callbacks=[evaluator],
+    )
+    experiment.run()
+    return experiment, evaluator
+
+
+def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
+    """Trains the policy (saved as ``<policy_dir>/robots.pt``), runs DP-iLQR on the same
+    instances and writes the comparison files."""
+    start = time.perf_counter()
     with tempfile.TemporaryDirectory() as folder:
-        experiment = Experiment(
-            task=training_task,
-            algorithm_config=algorithm,
-            model_config=AttentionGainConfig.get_from_yaml(),
-            critic_model_config=MlpConfig.get_from_yaml(),
-            seed=settings.seed,
-            config=experiment_config(settings, folder, horizon),
-            callbacks=[evaluator],
-        )
-        experiment.run()
+        experiment, evaluator = train(settings, folder)
     policy_file = export_group_policies(experiment, policy_dir)[GROUP]
     training_seconds = time.perf_counter() - start
 
+    seeds = evaluator.task.config["instance_seeds"]
     problems = [task_instance(evaluator.task.config, seed) for seed in seeds]
     ilqr_rows, ilqr_plans = solve_dp_ilqr(problems, settings.ilqr_budgets)
     table = pd.DataFrame(evaluator.rows + ilqr_rows)
@@ -342,38 +394,146 @@ def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: st
         settings,
         instance_seeds=seeds,
         policy=str(policy_file),
-        frames_per_iteration=settings.envs * horizon,
+        frames_per_iteration=evaluator.frames_per_iteration,
         training_seconds=training_seconds,
         total_seconds=time.perf_counter() - start,
         final={"attention_gain": evaluator.rows[-1], "dp_ilqr": ilqr_rows[-1]},
+        gap_to_dp_ilqr=_gaps(evaluator.rows, ilqr_rows[-1]),
+        # DP-iLQR plans are unconstrained; ours is clamped to the game's bounds.
+        dp_ilqr_controls_beyond_bounds=_beyond_bounds(ilqr_plans, GAMES[settings.game]),
     )
     return table
 
 
+def _beyond_bounds(plans: Sequence[Plan], game) -> dict[str, float]:
+    """Fraction of the plans' controls beyond the game's bounds, and the largest, per control."""
+    us = torch.stack([plan.us for plan in plans]).abs()  # [I, K, N, 2]
+    bounds = torch.tensor([game.max_acceleration, game.max_turn_rate], dtype=us.dtype)
+    return {
+        "fraction": (us > bounds).any(-1).double().mean().item(),
+        "max_acceleration": us[..., 0].max().item(),
+        "max_turn_rate": us[..., 1].max().item(),
+    }
+
+
+def _gaps(rows: Sequence[dict], reference: dict) -> dict[str, float]:
+    """Ours' relative cost gap to DP-iLQR after iteration 100 (when trained that long), at its
+    best iteration and at the end."""
+    gap = {row["iteration"]: row["normalized_cost_mean"] / reference["normalized_cost_mean"] - 1 for row in rows}
+    named = {"final": gap[max(gap)], "best": min(gap.values()), "best_iteration": min(gap, key=gap.get)}
+    return {**({"iteration_100": gap[100]} if 100 in gap else {}), **named}
+
+
+# The sweep's variants: each changes one thing from the one before (names say what).
+SWEEP_VARIANTS = {
+    "gamma_0.99": dict(gamma=0.99, observe_time=False),
+    "gamma_1": dict(gamma=1.0, observe_time=False),
+    "gamma_1_time": dict(gamma=1.0, observe_time=True),
+    "gamma_1_time_scale_0.1": dict(gamma=1.0, observe_time=True, exploration_scale=0.1),
+}
+
+
+def sweep(settings: Settings, results_dir: Path, command: str) -> pd.DataFrame:
+    """Short trainings of the variants in SWEEP_VARIANTS (``settings`` otherwise), each scored
+    on the evaluation instances beside DP-iLQR's converged plans; writes sweep.csv/png/json."""
+    seeds = evaluation_seeds(settings.evaluation_instances)
+    game_config = {**UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml().config, "game": settings.game}
+    problems = [task_instance({**game_config, "n_agents": TRAINING_AGENTS}, seed) for seed in seeds]
+    (reference,), _ = solve_dp_ilqr(problems, [max(settings.ilqr_budgets)])
+    rows = []
+    for name, changes in tqdm(SWEEP_VARIANTS.items(), desc="variants"):
+        variant = replace(settings, iterations=settings.sweep_iterations, **changes)
+        with tempfile.TemporaryDirectory() as folder:
+            _, evaluator = train(variant, folder)
+        rows += [{"variant": name, **changes, **row} for row in evaluator.rows]
+    table = pd.DataFrame(rows)
+    _write_table(table, results_dir / "sweep.csv")
+
+    figure = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = figure.subplots()
+    for name, curve in table.groupby("variant", sort=False):
+        ax.plot(curve.iteration, curve.normalized_cost_mean, marker=".", label=name)
+    ax.axhline(reference["normalized_cost_mean"], color="black", ls="--", label="DP-iLQR (converged)")
+    ax.set(xlabel="MAPPO iteration", ylabel="normalised cost  mean_i J_i / L²", yscale="log",
+           title=f"game {settings.game}, 7 robots, {len(seeds)} evaluation instances")
+    ax.legend()
+    _save(figure, results_dir / "sweep.png")
+    finals = table.groupby("variant", sort=False).last()
+    _write_json(
+        results_dir / "sweep.json",
+        command,
+        settings,
+        instance_seeds=seeds,
+        variants=SWEEP_VARIANTS,
+        frames_per_iteration=settings.envs * game_config["max_steps"],
+        dp_ilqr=reference,
+        final={name: {**row.to_dict(), "gap_to_dp_ilqr": row.normalized_cost_mean / reference["normalized_cost_mean"] - 1}
+               for name, row in finals.iterrows()},
+    )
+    print(finals[["normalized_cost_mean", "per_agent_cost_mean", "goal_reached_rate", "violations_mean"]])
+    return table
+
+
 def format_scalability(table: pd.DataFrame) -> str:
+    """Ours and DP-iLQR per team size; the paper's numbers beside the per-agent cost, their scale."""
+
     def pm(mean, std, digits):
         return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
     lines = [
-        f"{'robots':>6} | {'normalised cost':>17} | {'violations':>13} | {'goals reached':>13} | {'paper cost':>10}",
-        "-" * 72,
+        f"{'robots':>6} | {'method':>8} | {'cost / L²':>15} | {'per-agent cost':>17} | {'violations':>13} | "
+        f"{'goals reached':>13} | {'paper (per agent)':>17}",
+        "-" * 108,
     ]
     for row in table.itertuples():
-        paper = PAPER_SCALABILITY.get(row.n_agents)
+        paper = PAPER_SCALABILITY.get(row.n_agents) if row.method == "attention_gain" else None
         lines.append(
-            f"{row.n_agents:>6} | {pm(row.normalized_cost_mean, row.normalized_cost_std, 2):>17} | "
+            f"{row.n_agents:>6} | {'ours' if row.method == 'attention_gain' else 'DP-iLQR':>8} | "
+            f"{pm(row.normalized_cost_mean, row.normalized_cost_std, 2):>15} | "
+            f"{pm(row.per_agent_cost_mean, row.per_agent_cost_std, 0):>17} | "
             f"{pm(row.violations_mean, row.violations_std, 1):>13} | {row.goal_reached_rate:>12.0%} | "
-            f"{pm(*paper, 0) if paper else '':>10}"
+            f"{pm(*paper, 0) if paper else '':>17}"
         )
-    lines.append("(paper: Table scalability, normalised by the arena size by a formula it does not state)")
+    lines.append(
+        "(paper: Table scalability, mean_i J_i per instance (the authors' scalability_table.py), ours retrained "
+        "from scratch on each instance: another protocol)"
+    )
     return "\n".join(lines)
 
 
+def _size_rows(settings: Settings, plans: Sequence[Plan]) -> list[dict]:
+    """Ours' row on its plans for one team size, and DP-iLQR's row on the same instances."""
+    n_agents, side = plans[0].problem.n_agents, plans[0].side
+    (ilqr_row,), _ = solve_dp_ilqr([(plan.problem, plan.side) for plan in plans], [max(settings.ilqr_budgets)])
+    return [
+        {"method": "attention_gain", "n_agents": n_agents, "arena_side": side, **scores(plans)},
+        {**ilqr_row, "method": "dp_ilqr", "n_agents": n_agents, "arena_side": side},
+    ]
+
+
+def _write_scalability(
+    rows: list[dict], panels: Sequence[Plan], stem: str, results_dir: Path, command: str, settings: Settings, **record
+) -> pd.DataFrame:
+    table = pd.DataFrame(rows)
+    _write_table(table, results_dir / f"{stem}.csv")
+    print(format_scalability(table))
+    columns = 2 if len(panels) > 1 else 1
+    rows_of_panels = math.ceil(len(panels) / columns)
+    figure = Figure(figsize=(6 * columns, 6 * rows_of_panels), layout="constrained")
+    for ax, plan in zip(figure.subplots(rows_of_panels, columns, squeeze=False).flat, panels):
+        _draw_paths(ax, plan, f"{plan.problem.n_agents} robots")
+    _save(figure, results_dir / f"{stem}.png")
+    _write_json(results_dir / f"{stem}.json", command, settings, rows=rows, paper=PAPER_SCALABILITY, **record)
+    return table
+
+
 def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
-    """Evaluates the saved policy, unchanged, for every number of robots and writes the files.
+    """Protocol (a): the saved 7-robot policy, unchanged, for every number of robots beside
+    DP-iLQR on the same instances; writes scalability.csv/png/json.
 
     Its parameters do not depend on the number of robots: policy_io rebuilds BenchMARL's policy
-    module for the new group size (an experiment that is never run) and loads the state_dict."""
+    module for the new group size (an experiment that is never run) and loads the state_dict. The
+    game must be the policy's own (its task config)."""
     policy_file = policy_dir / f"{GROUP}.pt"
     seeds = evaluation_seeds(settings.scalability_instances)
     rows, panels = [], []
@@ -386,65 +546,95 @@ def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command
                 task_overrides={"n_agents": n_agents, "instance_seeds": seeds},
                 scratch=Path(folder),
             )
+            if loaded.task_config["game"] != settings.game:
+                loaded.experiment.close()
+                raise ValueError(
+                    f"{policy_file} plays game {loaded.task_config['game']!r}, expected {settings.game!r} (--game)"
+                )
             task = loaded.experiment.task
             plans = instance_plans(task, policy_actions(loaded.policy, task))
             loaded.experiment.close()
-            rows.append({"n_agents": n_agents, "arena_side": plans[0].side, **scores(plans)})
+            rows += _size_rows(settings, plans)
             if n_agents != TRAINING_AGENTS:  # Fig. scalability shows the robots it was not trained on
                 panels.append(plans[0])
-    table = pd.DataFrame(rows)
-    _write_table(table, results_dir / "scalability.csv")
-    print(format_scalability(table))
-
-    columns = 2 if len(panels) > 1 else 1
-    rows_of_panels = math.ceil(len(panels) / columns)
-    figure = Figure(figsize=(6 * columns, 6 * rows_of_panels), layout="constrained")
-    for ax, plan in zip(figure.subplots(rows_of_panels, columns, squeeze=False).flat, panels):
-        _draw_paths(ax, plan, f"{plan.problem.n_agents} robots")
-    _save(figure, results_dir / "scalability.png")
-    _write_json(
-        results_dir / "scalability.json",
-        command,
-        settings,
-        instance_seeds=seeds,
-        policy=str(policy_file),
-        rows=rows,
-        paper=PAPER_SCALABILITY,
+    return _write_scalability(
+        rows, panels, "scalability", results_dir, command, settings,
+        protocol="the 7-robot policy transferred unchanged to every team size",
+        instance_seeds=seeds, policy=str(policy_file),
     )
-    return table
 
 
-def default_dirs(quick: bool) -> tuple[Path, Path]:
-    """The results and policy folders: --quick's are quick/ subfolders of the full run's."""
-    subfolder = "quick" if quick else ""
+def scalability_per_size(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
+    """Protocol (b), the paper's: a policy trained for each team size (``settings.iterations``
+    MAPPO iterations each, saved as ``<policy_dir>/per_size/<N>_robots/robots.pt``), played on
+    the evaluation instances of that size beside DP-iLQR; writes scalability_per_size.csv/png/json.
+    (The paper trains per instance; here one policy serves every instance of a size.)"""
+    seeds = evaluation_seeds(settings.scalability_instances)
+    per_size = replace(settings, evaluation_instances=settings.scalability_instances)
+    rows, panels, policies, seconds = [], [], {}, {}
+    for n_agents in tqdm(settings.scalability_agents, desc="robots"):
+        start = time.perf_counter()
+        with tempfile.TemporaryDirectory() as folder:
+            experiment, evaluator = train(per_size, folder, n_agents)
+        policies[n_agents] = str(export_group_policies(experiment, per_size_dir(policy_dir, n_agents))[GROUP])
+        seconds[n_agents] = time.perf_counter() - start
+        rows += _size_rows(settings, evaluator.plans)
+        panels.append(evaluator.plans[0])
+    return _write_scalability(
+        rows, panels, "scalability_per_size", results_dir, command, settings,
+        protocol=f"a policy trained per team size, {settings.iterations} MAPPO iterations each",
+        instance_seeds=seeds, policies=policies, training_seconds=seconds,
+    )
+
+
+def per_size_dir(policy_dir: Path, n_agents: int) -> Path:
+    return policy_dir / "per_size" / f"{n_agents}_robots"
+
+
+def default_dirs(game: str, quick: bool) -> tuple[Path, Path]:
+    """The results and policy folders, one per game: --quick's are quick/ subfolders of the full run's."""
+    subfolder = Path(game) / ("quick" if quick else "")
     return RESULTS / subfolder, POLICIES / subfolder
 
 
 def main(argv: Sequence[str]) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("experiment", choices=("compare", "scalability"))
-    parser.add_argument("--quick", action="store_true", help="small setting for CI, under results/navigation/quick/")
-    parser.add_argument("--results-dir", type=Path, help="default results/navigation[/quick]")
-    parser.add_argument("--policy-dir", type=Path, help=f"default policies/navigation[/quick]; file {GROUP}.pt")
+    parser.add_argument("experiment", choices=tuple(OUTPUT_FILES))
+    parser.add_argument(
+        "--game", choices=sorted(GAMES), help=f"the game, and the default folders' subfolder (default {FULL.game})"
+    )
+    parser.add_argument("--quick", action="store_true", help="small setting for CI, under results/navigation/<game>/quick/")
+    parser.add_argument("--results-dir", type=Path, help="default results/navigation/<game>[/quick]")
+    parser.add_argument("--policy-dir", type=Path, help=f"default policies/navigation/<game>[/quick]; file {GROUP}.pt")
     parser.add_argument("--seed", type=int, default=FULL.seed)
-    parser.add_argument("--iterations", type=int_at_least(1), help="MAPPO training iterations (default: the setting's)")
+    parser.add_argument(
+        "--iterations", type=int_at_least(1), help="MAPPO training iterations (per variant for sweep; default: the setting's)"
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run")
     args = parser.parse_args(argv)
     settings = replace(QUICK if args.quick else FULL, seed=args.seed)
     if args.iterations is not None:
-        settings = replace(settings, iterations=args.iterations)
-    default_results, default_policies = default_dirs(args.quick)
+        settings = replace(settings, iterations=args.iterations, sweep_iterations=args.iterations)
+    if args.game is not None:
+        settings = replace(settings, game=args.game)
+    default_results, default_policies = default_dirs(settings.game, args.quick)
     results_dir = args.results_dir or default_results
     policy_dir = args.policy_dir or default_policies
     try:
         claim_output_dir(results_dir, args.overwrite, OUTPUT_FILES[args.experiment])
         if args.experiment == "compare":
             claim_output_dir(policy_dir, args.overwrite, [f"{GROUP}.pt"])
+        if args.experiment == "scalability-per-size":
+            for n_agents in settings.scalability_agents:
+                claim_output_dir(per_size_dir(policy_dir, n_agents), args.overwrite, [f"{GROUP}.pt"])
     except OutputExistsError as error:
         parser.error(str(error))
     command = shlex.join(["python", "-m", __spec__.name, *argv])
-    run = compare if args.experiment == "compare" else scalability
-    run(settings, results_dir, policy_dir, command)
+    if args.experiment == "sweep":
+        sweep(settings, results_dir, command)
+    else:
+        run = {"compare": compare, "scalability": scalability, "scalability-per-size": scalability_per_size}
+        run[args.experiment](settings, results_dir, policy_dir, command)
 
 
 if __name__ == "__main__":
