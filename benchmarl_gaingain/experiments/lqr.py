@@ -1,7 +1,8 @@
 """Distributed linear quadratic regulation (paper Section ``subsec:lqr_results``).
 
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out DIR]
-        [--methods ...] [--proximity-game proximity|proximity_paper] [--overwrite]
+        [--methods ...] [--proximity-game proximity|proximity_paper] [--episode-budget E]
+        [--lr-final-fraction F] [--overwrite]
 
 One game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0), played
 as two games (``GAMES``) that differ in the communication graph W(k), which both masks the cost
@@ -49,7 +50,10 @@ games with many agents; here one iteration collects one 30-step episode in each 
 - a plain Gaussian around the gain form (no tanh squashing), with an initial exploration scale
   well below the actions (|u| is about 0.04 here: a scale of 0.05 alone costs more than zero
   control in expectation);
-- the critic is BenchMARL's MLP on the task's global state (all states and k / K).
+- the critic is BenchMARL's MLP on the task's global state (all states and k / K);
+- ``--lr-final-fraction f`` decays MAPPO's learning rate linearly to f x lr at the last
+  iteration (``lr_schedule.LinearLrDecay``; BenchMARL has no schedule); the default keeps it
+  constant.
 
 Budgets are counted in training episodes, equal for every learning method (``episode_budget``).
 
@@ -97,6 +101,7 @@ from benchmarl_gaingain.experiments.lqr_model_based import (
     sample_episodes,
     time_varying_linear_policy,
 )
+from benchmarl_gaingain.lr_schedule import LinearLrDecay
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
@@ -170,6 +175,9 @@ class Settings:
     model_based_lr: float = 1e-3
     authors_reinforce_scale: float = 1e-4
     lr: float = 5e-3  # 1e-3 descends about half as fast (sweep_known*)
+    # MAPPO's learning rate at the last iteration, as a fraction of lr (linear decay,
+    # lr_schedule.LinearLrDecay); 1.0 keeps it constant, BenchMARL's way.
+    lr_final_fraction: float = 1.0
     lmbda: float = 0.95
     reward_scale: float = 1000.0
     scale_mapping: str = "biased_softplus_0.005_0.00001"  # initial scale 0.005, floor 1e-5
@@ -405,8 +413,11 @@ def mappo_experiment(
 
 def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> MethodRun:
     curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, task.config["max_steps"])
+    callbacks = [curve]
+    if settings.lr_final_fraction != 1.0:
+        callbacks.append(LinearLrDecay(settings.rl_iterations, settings.lr_final_fraction))
     with tempfile.TemporaryDirectory() as save_folder:  # BenchMARL's run folder holds nothing we keep
-        mappo_experiment(task, settings, seed, save_folder, [curve]).run()
+        mappo_experiment(task, settings, seed, save_folder, callbacks).run()
     return MethodRun(
         iterations=curve.iterations_done,
         costs=[float(e.costs.mean()) for e in curve.evaluations],
@@ -576,8 +587,11 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                         help="default: all but zeroth_order_authors")
     parser.add_argument("--proximity-game", choices=[g for g in GAMES if g != "known"], default="proximity")
     parser.add_argument("--episode-budget", type=int_at_least(1), help="training episodes per method, instead of the scale's")
+    parser.add_argument("--lr-final-fraction", type=float, help="ours: MAPPO's last learning rate over its first (linear decay; default 1, constant)")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    if args.lr_final_fraction is not None and not 0.0 < args.lr_final_fraction <= 1.0:
+        parser.error(f"--lr-final-fraction {args.lr_final_fraction}: expected a fraction in (0, 1]")
     out = args.out or default_out(args.quick)
     try:
         claim_output_dir(out, args.overwrite, OUTPUT_FILES)
@@ -591,6 +605,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     settings = SETTINGS["quick" if args.quick else "full"]
     if args.episode_budget is not None:
         settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
+    if args.lr_final_fraction is not None:
+        settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
 
     games = {"known": "known", "proximity": args.proximity_game}
     known = lqr_task("known")

@@ -1,0 +1,34 @@
+"""A learning-rate schedule for BenchMARL experiments, as a callback: BenchMARL 1.5 keeps every
+optimizer at ``experiment.lr`` for the whole run."""
+
+from __future__ import annotations
+
+from benchmarl.experiment.callback import Callback
+from tensordict import TensorDictBase
+
+
+class LinearLrDecay(Callback):
+    """Every optimizer's learning rate (actors and critics) falls linearly from the experiment's
+    ``lr`` at the first iteration to ``final_fraction * lr`` at iteration ``iterations - 1``,
+    and stays there after. It is set before each iteration's training from the experiment's
+    iteration counter, so a run resumed from a checkpoint stays on the schedule."""
+
+    def __init__(self, iterations: int, final_fraction: float):
+        super().__init__()
+        if not (isinstance(iterations, int) and iterations >= 1):
+            raise ValueError(f"LinearLrDecay iterations={iterations!r}: expected an int >= 1")
+        if not 0.0 < final_fraction <= 1.0:
+            raise ValueError(f"LinearLrDecay final_fraction={final_fraction!r}: expected a fraction in (0, 1]")
+        self.iterations = iterations
+        self.final_fraction = final_fraction
+
+    def learning_rate(self, iteration: int, initial: float) -> float:
+        progress = min(iteration / max(self.iterations - 1, 1), 1.0)
+        return initial * (1.0 - (1.0 - self.final_fraction) * progress)
+
+    def on_batch_collected(self, batch: TensorDictBase):
+        lr = self.learning_rate(self.experiment.n_iters_performed, self.experiment.config.lr)
+        for optimizers in self.experiment.optimizers.values():
+            for optimizer in optimizers.values():
+                for group in optimizer.param_groups:
+                    group["lr"] = lr

@@ -1,0 +1,66 @@
+"""The learning-rate schedule callback: the rate every optimizer trains with, iteration by
+iteration, in a real (tiny) BenchMARL run, and bad arguments."""
+
+import pytest
+from benchmarl.algorithms import MappoConfig
+from benchmarl.environments import VmasTask
+from benchmarl.experiment import Callback, Experiment
+from benchmarl.models import MlpConfig
+
+from benchmarl_gaingain.lr_schedule import LinearLrDecay
+from benchmarl_gaingain.models import AttentionGainConfig
+from test_plugin import tiny_experiment_config
+
+
+class LrRecorder(Callback):
+    """The learning rate of every optimizer at each training step."""
+
+    def __init__(self):
+        super().__init__()
+        self.rates = []
+
+    def on_train_step(self, batch, group):
+        self.rates.append(
+            sorted({g["lr"] for opts in self.experiment.optimizers.values() for o in opts.values() for g in o.param_groups})
+        )
+
+
+def test_every_optimizer_follows_the_linear_schedule(tmp_path):
+    task = VmasTask.SIMPLE_TAG.get_from_yaml()
+    task.config["max_steps"] = 10
+    config = tiny_experiment_config(tmp_path)
+    config.max_n_iters, config.lr = 4, 1e-3
+    recorder = LrRecorder()
+    Experiment(
+        task=task,
+        algorithm_config=MappoConfig.get_from_yaml(),
+        model_config=AttentionGainConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=0,
+        config=config,
+        callbacks=[LinearLrDecay(iterations=3, final_fraction=0.1), recorder],
+    ).run()
+    steps_per_iteration = len(recorder.rates) // 4
+    per_iteration = [recorder.rates[i * steps_per_iteration] for i in range(4)]
+    # lr, halfway, the final fraction, and the final fraction after the schedule's end
+    assert per_iteration == [[pytest.approx(r)] for r in (1e-3, 5.5e-4, 1e-4, 1e-4)]
+    assert all(len(rates) == 1 for rates in recorder.rates), "actors and critics share the rate"
+
+
+@pytest.mark.parametrize(
+    "iterations, final_fraction, message",
+    [(0, 0.5, "iterations=0"), (10, 0.0, "final_fraction=0.0"), (10, 1.5, "final_fraction=1.5")],
+)
+def test_bad_arguments_name_the_value(iterations, final_fraction, message):
+    with pytest.raises(ValueError, match=message):
+        LinearLrDecay(iterations, final_fraction)
+
+
+@pytest.mark.parametrize("fraction", ["0", "1.5"])
+def test_the_lqr_experiment_refuses_a_final_fraction_outside_0_1(fraction, tmp_path, capsys):
+    from benchmarl_gaingain.experiments import lqr
+
+    with pytest.raises(SystemExit):
+        lqr.main(["--lr-final-fraction", fraction, "--out", str(tmp_path / "out")])
+    assert f"--lr-final-fraction {float(fraction)}: expected a fraction in (0, 1]" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
