@@ -53,6 +53,7 @@ SECOND_RUNS = {
     "navigation per size": (navigation, ["scalability-per-size", "--results-dir", "OUT", "--policy-dir", "POLICIES"],
                             "scalability_per_size.png", "scalability_per_size"),
     "navigation sweep": (navigation, ["sweep", "--results-dir", "OUT"], "sweep.csv", "sweep"),
+    "navigation backprop": (navigation, ["backprop", "--results-dir", "OUT"], "backprop.json", "backprop"),
     "perimeter": (perimeter, ["--quick", "--results-dir", "OUT", "--policy-dir", "POLICIES"], "evaluation.csv", "run"),
     "robotarium": (robotarium, ["--policies", "policies/mappo/attention_gain", "--quick", "--out", "OUT"],
                    "transfer.csv", "run"),

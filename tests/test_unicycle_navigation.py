@@ -20,6 +20,7 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
     GAMES,
     GROUP,
     observe,
+    task_instance,
     TASK_NAME,
     TASKS,
     UnicycleNavigationClass,
@@ -213,16 +214,20 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
         scalability_agents=(4, 7),
         scalability_instances=2,
         sweep_iterations=1,
+        backprop_iterations=3,
+        backprop_eval_every=2,
     )
     results, policies = tmp_path / "results", tmp_path / "policies"
     comparison = navigation.compare(settings, results, policies, command="test")
     table = navigation.scalability(settings, results, policies, command="test")
     swept = navigation.sweep(settings, results, command="test")
     per_size = navigation.scalability_per_size(replace(settings, scalability_agents=(3,)), results, policies, "test")
+    model_based = navigation.backprop(settings, results, command="test")
 
     for name in ("comparison.csv", "comparison.png", "trajectories.png", "comparison.json", "scalability.csv",
                  "scalability.png", "scalability.json", "sweep.csv", "sweep.png", "sweep.json",
-                 "scalability_per_size.csv", "scalability_per_size.png", "scalability_per_size.json"):
+                 "scalability_per_size.csv", "scalability_per_size.png", "scalability_per_size.json",
+                 "backprop.csv", "backprop.png", "backprop.json"):
         assert (results / name).is_file(), name
     assert (policies / f"{GROUP}.pt").is_file()
     saved = pd.read_csv(results / "comparison.csv")
@@ -245,7 +250,20 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
         assert row.per_agent_cost_mean == pytest.approx(row.normalized_cost_mean * 7**2)
     assert list(per_size.method) == ["attention_gain", "dp_ilqr"] and (per_size.n_agents == 3).all()
     assert (policies / "per_size" / "3_robots" / f"{GROUP}.pt").is_file()
-    assert list(swept.variant.unique()) == list(navigation.SWEEP_VARIANTS)
+    assert list(swept.variant.unique()) == list(navigation.DEFAULT_SWEEP)
+    # backprop: iterations 0, 2, 3 (every 2, and the last), each a descent on its own instances.
+    curve = model_based[model_based.method == "backprop"]
+    assert list(curve.iteration) == [0, 2, 3]
+    # The gains start at zero: iteration 0 is zero control; training moves it.
+    standing = navigation.scores([
+        navigation.Plan(problem, side, torch.zeros(100, 7, 2, dtype=DTYPE))
+        for problem, side in (task_instance({"game": "paper", "n_agents": 7, "max_steps": 100, "proximity_weight": 200.0}, seed)
+                              for seed in navigation.evaluation_seeds(2))
+    ])
+    assert curve.normalized_cost_mean.iloc[0] == pytest.approx(standing["normalized_cost_mean"], rel=1e-12)
+    assert curve.normalized_cost_mean.iloc[-1] != curve.normalized_cost_mean.iloc[0]
+    record = strict_json((results / "backprop.json").read_text())
+    assert record["max_control_mismatch_env_vs_training"] < 1e-5, "the env plays the controls training rolled out"
     assert swept.groupby("variant").iteration.max().eq(settings.sweep_iterations).all()
     for name in ("comparison.json", "scalability.json"):
         record = strict_json((results / name).read_text())

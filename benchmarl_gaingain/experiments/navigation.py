@@ -79,8 +79,10 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
     NavigationProblem,
     dp_ilqr,
     trajectory_metrics,
+    unicycle_step,
 )
 from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
 from benchmarl_gaingain.tasks.unicycle_navigation import (
@@ -90,6 +92,7 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
     UnicycleNavigationClass,
     UnicycleNavigationTask,
     nearest_distances,
+    observe,
     task_instance,
 )
 from benchmarl_gaingain.versions import package_versions
@@ -106,6 +109,7 @@ OUTPUT_FILES = {
     "scalability": ("scalability.csv", "scalability.png", "scalability.json"),
     "scalability-per-size": ("scalability_per_size.csv", "scalability_per_size.png", "scalability_per_size.json"),
     "sweep": ("sweep.csv", "sweep.png", "sweep.json"),
+    "backprop": ("backprop.csv", "backprop.png", "backprop.json"),
 }
 # Table scalability of the paper: mean_i J_i (per-agent total cost, no arena term), mean and std
 # over 20 instances, ours trained per instance.
@@ -133,6 +137,11 @@ class Settings:
     scalability_agents: tuple[int, ...] = (4, 7, 8, 10, 15)
     scalability_instances: int = 20
     sweep_iterations: int = 20  # per variant of ``sweep``
+    # ``backprop``, the authors' protocol: Adam at their learning rate, one rollout per iteration;
+    # they run 10 000 iterations per instance, we the paper's figure's first 100 by default.
+    backprop_iterations: int = 100
+    backprop_eval_every: int = 10
+    backprop_lr: float = 1e-3
     seed: int = 0
 
 
@@ -146,6 +155,8 @@ QUICK = Settings(
     ilqr_budgets=(1, 2, 3),
     scalability_instances=3,
     sweep_iterations=2,
+    backprop_iterations=2,
+    backprop_eval_every=1,
 )
 
 
@@ -337,33 +348,131 @@ def _write_json(path: Path, command: str, settings: Settings, **content) -> None
     write_json(path, {**record, **content})
 
 
+def mappo_experiment(
+    settings: Settings, task: UnicycleNavigationClass, folder: str, callbacks: Sequence[Callback] = ()
+) -> Experiment:
+    """BenchMARL's MAPPO with attention_gain on ``task``, with the settings of ``Settings``."""
+    algorithm = MappoConfig.get_from_yaml()
+    # Every robot has its own cost: BenchMARL's shared MAPPO critic gives the whole group one value.
+    algorithm.share_param_critic = False
+    algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
+    return Experiment(
+        task=task,
+        algorithm_config=algorithm,
+        model_config=AttentionGainConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=settings.seed,
+        config=experiment_config(settings, folder, task.config["max_steps"]),
+        callbacks=list(callbacks),
+    )
+
+
+def game_config(settings: Settings, n_agents: int = TRAINING_AGENTS) -> dict:
+    """The task config of the settings' game, robots and observation (random instances)."""
+    config = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml().config
+    return {**config, "n_agents": n_agents, "game": settings.game, "observe_time": settings.observe_time}
+
+
 def train(
     settings: Settings, folder: str, n_agents: int = TRAINING_AGENTS
 ) -> tuple[Experiment, IterationEvaluator]:
     """Trains attention_gain with MAPPO on random instances of ``settings.game`` with
     ``n_agents`` robots, scoring it on the evaluation instances after every iteration."""
-    training_task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml()
-    training_task.config.update(n_agents=n_agents, game=settings.game, observe_time=settings.observe_time)
-    horizon = training_task.config["max_steps"]
+    training_task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_task(game_config(settings, n_agents))
     evaluator = IterationEvaluator(
         navigation_task(training_task.config, n_agents, evaluation_seeds(settings.evaluation_instances)),
-        settings.envs * horizon,
+        settings.envs * training_task.config["max_steps"],
     )
-    algorithm = MappoConfig.get_from_yaml()
-    # Every robot has its own cost: BenchMARL's shared MAPPO critic gives the whole group one value.
-    algorithm.share_param_critic = False
-    algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
-    experiment = Experiment(
-        task=training_task,
-        algorithm_config=algorithm,
-        model_config=AttentionGainConfig.get_from_yaml(),
-        critic_model_config=MlpConfig.get_from_yaml(),
-        seed=settings.seed,
-        config=experiment_config(settings, folder, horizon),
-        callbacks=[evaluator],
-    )
+    experiment = mappo_experiment(settings, training_task, folder, [evaluator])
     experiment.run()
     return experiment, evaluator
+
+
+def backprop_instance(settings: Settings, seed: int, folder: str) -> tuple[list[Plan], Plan]:
+    """The authors' protocol on one instance: a fresh ours (BenchMARL's actor for MAPPO) trained
+    on that instance alone by Adam on its cost, differentiated through the known dynamics and
+    cost (the deterministic controls, bounds * tanh(loc), rolled out from its start). Returns the
+    plans at iterations 0, ``backprop_eval_every``, ... and the last, and the policy's own
+    deterministic plan in the VMAS env after training (the same controls, a check)."""
+    task = navigation_task(game_config(settings), TRAINING_AGENTS, [seed])
+    problem, side = task_instance(task.config, seed)
+    game, horizon = GAMES[settings.game], task.config["max_steps"]
+    experiment = mappo_experiment(settings, task, folder)
+    actor = next(m for m in experiment.policy.modules() if isinstance(m, AttentionGain))
+    bounds = torch.tensor([game.max_acceleration, game.max_turn_rate], dtype=DTYPE)
+    goals = problem.goals.unsqueeze(0)
+
+    def controls() -> torch.Tensor:
+        x, us = problem.x0.unsqueeze(0), []
+        for k in range(horizon):
+            observation = observe(x, goals, task.config["comm_radius"], game.body_frame)
+            if settings.observe_time:
+                observation["own_features"] = torch.full((1, problem.n_agents, 1), (horizon - k) / horizon)
+            u = bounds * torch.tanh(actor.feedback(observation)[..., :2].to(DTYPE))
+            us.append(u[0])
+            x = unicycle_step(x, u, problem.dt)
+        return torch.stack(us)  # [K, N, 2]
+
+    optimizer = torch.optim.Adam(actor.parameters(), lr=settings.backprop_lr)
+    plans = []
+    for iteration in range(settings.backprop_iterations + 1):
+        us = controls()
+        if iteration % settings.backprop_eval_every == 0 or iteration == settings.backprop_iterations:
+            plans.append(Plan(problem, side, us.detach()))
+        if iteration == settings.backprop_iterations:
+            break
+        loss = problem.agent_costs(problem.rollout(us), us).mean() / side**2
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    (played,) = policy_actions(experiment.policy, task)
+    experiment.close()
+    return plans, Plan(problem, side, played)
+
+
+def backprop(settings: Settings, results_dir: Path, command: str) -> pd.DataFrame:
+    """The authors' protocol as an extra, labelled method (model-based, one policy per
+    instance) on compare's evaluation instances, beside converged DP-iLQR; writes
+    backprop.csv/png/json."""
+    start = time.perf_counter()
+    seeds = evaluation_seeds(settings.evaluation_instances)
+    per_instance, mismatch = [], 0.0
+    for seed in tqdm(seeds, desc="instances (backprop)"):
+        with tempfile.TemporaryDirectory() as folder:
+            plans, played = backprop_instance(settings, seed, folder)
+        per_instance.append(plans)
+        mismatch = max(mismatch, (played.us - plans[-1].us).abs().max().item())
+    iterations = [*range(0, settings.backprop_iterations, settings.backprop_eval_every), settings.backprop_iterations]
+    rows = [
+        {"method": "backprop", "iteration": iteration, **scores([plans[i] for plans in per_instance])}
+        for i, iteration in enumerate(iterations)
+    ]
+    (reference,), _ = solve_dp_ilqr([(plans[0].problem, plans[0].side) for plans in per_instance],
+                                    [max(settings.ilqr_budgets)])
+    table = pd.DataFrame([*rows, {**reference, "method": "dp_ilqr"}])
+    _write_table(table, results_dir / "backprop.csv")
+    figure = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = figure.subplots()
+    ax.plot(iterations, [row["normalized_cost_mean"] for row in rows], marker=".",
+            label="ours, per instance, gradients through the known model (the authors' protocol)")
+    ax.axhline(reference["normalized_cost_mean"], color="black", ls="--", label="DP-iLQR (converged)")
+    ax.set(xlabel="Adam iteration (one rollout each)", ylabel="normalised cost  mean_i J_i / L²", yscale="log",
+           title=f"game {settings.game}, 7 robots, {len(seeds)} instances")
+    ax.legend(fontsize=8)
+    _save(figure, results_dir / "backprop.png")
+    _write_json(
+        results_dir / "backprop.json",
+        command,
+        settings,
+        instance_seeds=seeds,
+        protocol="a fresh policy per instance, trained on that instance by backpropagation through the known dynamics",
+        dp_ilqr=reference,
+        gap_to_dp_ilqr=_gaps(rows, reference),
+        # The VMAS env played with the trained policy gives the plan the training rolled out.
+        max_control_mismatch_env_vs_training=mismatch,
+        total_seconds=time.perf_counter() - start,
+    )
+    return table
 
 
 def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
@@ -424,24 +533,32 @@ def _gaps(rows: Sequence[dict], reference: dict) -> dict[str, float]:
     return {**({"iteration_100": gap[100]} if 100 in gap else {}), **named}
 
 
-# The sweep's variants: each changes one thing from the one before (names say what).
+# The sweep's variants (names say what they set; the rest is ``Settings``). The first four
+# (the default of ``--variants``) each change one thing from the one before; the lr variants
+# followed them on the paper game, where every one of the four climbed back after 8-15 iterations.
 SWEEP_VARIANTS = {
     "gamma_0.99": dict(gamma=0.99, observe_time=False),
     "gamma_1": dict(gamma=1.0, observe_time=False),
     "gamma_1_time": dict(gamma=1.0, observe_time=True),
     "gamma_1_time_scale_0.1": dict(gamma=1.0, observe_time=True, exploration_scale=0.1),
+    "gamma_1_time_lr_3e-4": dict(gamma=1.0, observe_time=True, lr=3e-4),
+    "gamma_1_time_scale_0.1_lr_3e-4": dict(gamma=1.0, observe_time=True, exploration_scale=0.1, lr=3e-4),
 }
+DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
 
-def sweep(settings: Settings, results_dir: Path, command: str) -> pd.DataFrame:
-    """Short trainings of the variants in SWEEP_VARIANTS (``settings`` otherwise), each scored
-    on the evaluation instances beside DP-iLQR's converged plans; writes sweep.csv/png/json."""
+def sweep(
+    settings: Settings, results_dir: Path, command: str, variants: Sequence[str] = DEFAULT_SWEEP
+) -> pd.DataFrame:
+    """Short trainings of ``variants`` (names of SWEEP_VARIANTS; ``settings`` otherwise), each
+    scored on the evaluation instances beside DP-iLQR's converged plans; writes sweep.csv/png/json."""
     seeds = evaluation_seeds(settings.evaluation_instances)
-    game_config = {**UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml().config, "game": settings.game}
-    problems = [task_instance({**game_config, "n_agents": TRAINING_AGENTS}, seed) for seed in seeds]
+    config = game_config(settings)
+    problems = [task_instance(config, seed) for seed in seeds]
     (reference,), _ = solve_dp_ilqr(problems, [max(settings.ilqr_budgets)])
     rows = []
-    for name, changes in tqdm(SWEEP_VARIANTS.items(), desc="variants"):
+    for name in tqdm(variants, desc="variants"):
+        changes = SWEEP_VARIANTS[name]
         variant = replace(settings, iterations=settings.sweep_iterations, **changes)
         with tempfile.TemporaryDirectory() as folder:
             _, evaluator = train(variant, folder)
@@ -464,8 +581,8 @@ def sweep(settings: Settings, results_dir: Path, command: str) -> pd.DataFrame:
         command,
         settings,
         instance_seeds=seeds,
-        variants=SWEEP_VARIANTS,
-        frames_per_iteration=settings.envs * game_config["max_steps"],
+        variants={name: SWEEP_VARIANTS[name] for name in variants},
+        frames_per_iteration=settings.envs * config["max_steps"],
         dp_ilqr=reference,
         final={name: {**row.to_dict(), "gap_to_dp_ilqr": row.normalized_cost_mean / reference["normalized_cost_mean"] - 1}
                for name, row in finals.iterrows()},
@@ -608,13 +725,20 @@ def main(argv: Sequence[str]) -> None:
     parser.add_argument("--policy-dir", type=Path, help=f"default policies/navigation/<game>[/quick]; file {GROUP}.pt")
     parser.add_argument("--seed", type=int, default=FULL.seed)
     parser.add_argument(
-        "--iterations", type=int_at_least(1), help="MAPPO training iterations (per variant for sweep; default: the setting's)"
+        "--iterations",
+        type=int_at_least(1),
+        help="training iterations (MAPPO; per variant for sweep; Adam per instance for backprop; default: the setting's)",
+    )
+    parser.add_argument(
+        "--variants", nargs="+", choices=list(SWEEP_VARIANTS), default=list(DEFAULT_SWEEP), help="sweep: the variants"
     )
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run")
     args = parser.parse_args(argv)
     settings = replace(QUICK if args.quick else FULL, seed=args.seed)
     if args.iterations is not None:
-        settings = replace(settings, iterations=args.iterations, sweep_iterations=args.iterations)
+        settings = replace(
+            settings, iterations=args.iterations, sweep_iterations=args.iterations, backprop_iterations=args.iterations
+        )
     if args.game is not None:
         settings = replace(settings, game=args.game)
     default_results, default_policies = default_dirs(settings.game, args.quick)
@@ -631,7 +755,9 @@ def main(argv: Sequence[str]) -> None:
         parser.error(str(error))
     command = shlex.join(["python", "-m", __spec__.name, *argv])
     if args.experiment == "sweep":
-        sweep(settings, results_dir, command)
+        sweep(settings, results_dir, command, args.variants)
+    elif args.experiment == "backprop":
+        backprop(settings, results_dir, command)
     else:
         run = {"compare": compare, "scalability": scalability, "scalability-per-size": scalability_per_size}
         run[args.experiment](settings, results_dir, policy_dir, command)
