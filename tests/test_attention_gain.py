@@ -264,6 +264,18 @@ def test_stochastic_actor_scale_head_is_separate_and_local():
     assert torch.equal(loc2, loc) and not torch.equal(scale2, scale)
 
 
+def test_fixed_scale_outputs_zero_scale_logits_and_the_same_gain_form():
+    torch.manual_seed(3)
+    learned = simple_tag_model(out="logits", comm_radius=0.6)
+    torch.manual_seed(3)
+    fixed = simple_tag_model(out="logits", comm_radius=0.6, learn_scale=False)
+    assert fixed.scale_net is None and not any("scale_net" in name for name, _ in fixed.named_parameters())
+    obs = random_observation(fixed, batch=(10,))
+    loc, scale = act(fixed, obs).chunk(2, dim=-1)
+    assert torch.equal(scale, torch.zeros_like(loc)), "0 before the scale mapping: its bias"
+    assert torch.equal(loc, act(learned, obs).chunk(2, dim=-1)[0]), "the mean is the same gain form"
+
+
 def test_action_is_the_sum_of_gain_blocks_times_neighbour_states():
     """eq:final_action by hand: with the gains read out of the network, sum_p k^{l,p} x^p."""
     torch.manual_seed(7)

@@ -132,6 +132,8 @@ class Settings:
     # Initial std of the actions before the tanh squashing (BenchMARL's default is 1.0): on 2-robot
     # games, 1.0 gave no improvement in 30k frames, 0.3 a third of the initial cost in 54k frames.
     exploration_scale: float = 0.3
+    # false: the exploration scale stays at exploration_scale (AttentionGainConfig.learn_scale).
+    learn_scale: bool = True
     evaluation_instances: int = 20
     ilqr_budgets: tuple[int, ...] = (*range(1, 11), ILQRSettings.max_iterations)
     scalability_agents: tuple[int, ...] = (4, 7, 8, 10, 15)
@@ -356,10 +358,12 @@ def mappo_experiment(
     # Every robot has its own cost: BenchMARL's shared MAPPO critic gives the whole group one value.
     algorithm.share_param_critic = False
     algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
+    model = AttentionGainConfig.get_from_yaml()
+    model.learn_scale = settings.learn_scale
     return Experiment(
         task=task,
         algorithm_config=algorithm,
-        model_config=AttentionGainConfig.get_from_yaml(),
+        model_config=model,
         critic_model_config=MlpConfig.get_from_yaml(),
         seed=settings.seed,
         config=experiment_config(settings, folder, task.config["max_steps"]),
@@ -543,6 +547,10 @@ SWEEP_VARIANTS = {
     "gamma_1_time_scale_0.1": dict(gamma=1.0, observe_time=True, exploration_scale=0.1),
     "gamma_1_time_lr_3e-4": dict(gamma=1.0, observe_time=True, lr=3e-4),
     "gamma_1_time_scale_0.1_lr_3e-4": dict(gamma=1.0, observe_time=True, exploration_scale=0.1, lr=3e-4),
+    # The learned scale grew in every variant above (the policy's entropy from 0.18 to 0.78 in
+    # 16 iterations of gamma_1_time): fix it instead.
+    "gamma_1_time_fixed_scale_0.3": dict(gamma=1.0, observe_time=True, learn_scale=False),
+    "gamma_1_time_fixed_scale_0.1": dict(gamma=1.0, observe_time=True, exploration_scale=0.1, learn_scale=False),
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 

@@ -192,6 +192,10 @@ class AttentionGain(Model):
         relay_teammates: neighbours are what the agent senses plus what the teammates it
             senses within comm_radius sense (``relay.py``; the pursuit_evasion layout's
             decentralised actors); every sensed or relayed entity is a neighbour.
+        learn_scale: stochastic actors learn their exploration scale with the head psi
+            (eq:stochastic_regulator); false fixes it: the scale output is 0, which BenchMARL's
+            scale_mapping turns into its bias (biased_softplus_0.3: a scale of 0.3 throughout,
+            as the authors' navigation code fixes theirs).
     """
 
     def __init__(
@@ -205,6 +209,7 @@ class AttentionGain(Model):
         position_slice: Optional[Sequence[int]],
         zero_init_gains: bool,
         relay_teammates: bool = False,
+        learn_scale: bool = True,
         **kwargs,
     ):
         super().__init__(**kwargs)
@@ -252,7 +257,7 @@ class AttentionGain(Model):
             nn.init.zeros_(last.bias)
         self.scale_net = (
             ScaleHead(n_param_sets, sizes[0], num_cells[-1], self.action_features, psi_class, self.device)
-            if self.stochastic
+            if self.stochastic and learn_scale
             else None
         )
 
@@ -393,8 +398,10 @@ class AttentionGain(Model):
             features, state, keep = expand(features), expand(state), expand(keep)
         action = gain_feedback(self.gain_net, features, state, keep, self.action_features)
         if self.stochastic:
-            # eq:stochastic_regulator: the exploration scale psi(x_N; alpha) from its own head
-            action = torch.cat([action, self.scale_net(features, keep)], dim=-1)
+            # eq:stochastic_regulator: the exploration scale psi(x_N; alpha) from its own head,
+            # or 0 (the scale mapping's bias) when the scale is fixed
+            scale = self.scale_net(features, keep) if self.scale_net is not None else torch.zeros_like(action)
+            action = torch.cat([action, scale], dim=-1)
         if not self.output_has_agent_dim:
             action = action.mean(dim=-2)
         return action
@@ -474,6 +481,7 @@ class AttentionGainConfig(ModelConfig):
     position_slice: Optional[Sequence[int]] = None
     zero_init_gains: bool = True
     relay_teammates: bool = False
+    learn_scale: bool = True
 
     def __post_init__(self):
         """Checks every field's type and value, as hydra and Python users can set any of them;
@@ -502,7 +510,7 @@ class AttentionGainConfig(ModelConfig):
                     f"AttentionGainConfig.position_slice={self.position_slice!r}: expected "
                     "[start, stop) ints with 0 <= start < stop"
                 )
-        for field in ("zero_init_gains", "relay_teammates"):
+        for field in ("zero_init_gains", "relay_teammates", "learn_scale"):
             if not isinstance(getattr(self, field), bool):
                 raise ValueError(f"AttentionGainConfig.{field}={getattr(self, field)!r}: expected true or false")
 

@@ -20,3 +20,6 @@ zero_init_gains: true
 # Relayed neighbour states (simple_tag_3v3, decentralised actors): an agent also gets what the
 # teammates it senses within comm_radius sense, each entity once; see models/relay.py.
 relay_teammates: false
+# Stochastic actors: learn the exploration scale with the head psi (eq:stochastic_regulator), or
+# false: fix it at the algorithm's scale_mapping bias (e.g. biased_softplus_0.3 -> 0.3).
+learn_scale: true
