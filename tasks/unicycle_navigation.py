@@ -16,12 +16,11 @@ through ``task_instance``:
 - ``paper`` (the default; the paper's game and the authors' code): M = I, so the heading counts
   and the goal heading is 0; M_K = 100 M; starts and goals uniform in the square of side L = N
   centred on the origin, 2 m apart (``dp_ilqr.paper_instance``); every robot starts at rest with
-  heading 0; controls bounded to |a| <= 1 m/s^2 and |omega| <= 1 rad/s (the authors' tanh);
-  observations in the world frame.
+  heading 0; controls bounded to |a| <= 1 m/s^2 and |omega| <= 1 rad/s (the authors' tanh).
 - ``grid`` (the project's first game): M = diag(1, 1, 1, 0) (any final heading), starts and goals
   jittered on a grid of side L = 2 ceil(sqrt(N)) (``dp_ilqr.random_instance``), robots start
-  facing their goal, |a| <= 3 m/s^2, |omega| <= 2 rad/s; observations in the body frame (the
-  game is rotation invariant). Nearly linear-quadratic: DP-iLQR converges in 1-2 iterations.
+  facing their goal, |a| <= 3 m/s^2, |omega| <= 2 rad/s. Nearly linear-quadratic: DP-iLQR
+  converges in 1-2 iterations.
 
 Instances. ``instance_seeds`` picks the mode:
 
@@ -46,12 +45,13 @@ start of order 1: with returns of order 100 its fit had not begun after hundreds
 Observation of robot i (a dict, so ``attention_gain`` picks its structured layout). It vanishes
 at the goal (at rest), so a gain policy u = sum_p k^p x^p does too:
 
-- ``own_state`` [4]: world frame (``paper``) x_i - g_i = [p_i - g_i, v_i, theta_i - theta_g];
-  body frame (``grid``, rotated by -theta_i) [R(p_i - g_i), R v_i e(theta_i)] = [forward and
-  lateral position error, v_i, 0];
-- ``neighbour_states`` [N - 1, 4]: the other robots in index order relative to robot i, x_j - x_i
-  (``paper``) or [R(p_j - p_i), R(v_j e(theta_j) - v_i e(theta_i))] (``grid``), zero beyond the
-  communication radius;
+- ``own_state`` [4]: ``observation_frame: body`` (default; rotated by -theta_i) [R(p_i - g_i),
+  v_i, e_i] = [forward and lateral position error, v_i, e_i] with e_i = theta_i - theta_g where
+  the game weighs the heading (``paper``) and 0 where it does not (``grid``); ``world`` (the
+  authors' input) x_i - g_i = [p_i - g_i, v_i, theta_i - theta_g];
+- ``neighbour_states`` [N - 1, 4]: the other robots in index order relative to robot i,
+  [R(p_j - p_i), R(v_j e(theta_j) - v_i e(theta_i))] (``body``) or x_j - x_i (``world``), zero
+  beyond the communication radius;
 - ``neighbour_mask`` [N - 1]: 1.0 where |p_j - p_i| <= ``comm_radius`` (r_comm = d_prox = 0.5);
 - with ``observe_time``: ``own_features`` [1] = (K - k) / K, the time to go, which the gains may
   depend on but no gain multiplies (a time-invariant policy cannot plan for the terminal cost).
@@ -101,23 +101,33 @@ GROUP = "robots"
 @dataclass(frozen=True)
 class NavigationGame:
     """A named setting of the game (the task's ``game``): where instances come from (and with
-    them the weights M, M_K, R), the control bounds, and the frame of the observations."""
+    them the weights M, M_K, R) and the control bounds."""
 
     instance: Callable[..., tuple[NavigationProblem, float]]  # (n_agents, seed, **options)
     max_acceleration: float  # |a| bound, m/s^2
     max_turn_rate: float  # |omega| bound, rad/s
-    body_frame: bool  # observations in each robot's body frame, else in the world frame
 
 
 GAMES = {
     # The paper's game and the authors' code: M = I (heading 0 at the goal), M_K = 100 I,
     # uniform starts and goals in a square of side N, heading 0, tanh-bounded controls (+-1).
-    "paper": NavigationGame(paper_instance, max_acceleration=1.0, max_turn_rate=1.0, body_frame=False),
+    "paper": NavigationGame(paper_instance, max_acceleration=1.0, max_turn_rate=1.0),
     # The project's first game: any final heading (M = diag(1, 1, 1, 0)), a grid arena of side
-    # 2 ceil(sqrt N), robots facing their goal, wider bounds; rotation invariant, so the robots
-    # observe in their body frame. Nearly linear-quadratic: DP-iLQR converges in 1-2 iterations.
-    "grid": NavigationGame(random_instance, max_acceleration=3.0, max_turn_rate=2.0, body_frame=True),
+    # 2 ceil(sqrt N), robots facing their goal, wider bounds. Nearly linear-quadratic: DP-iLQR
+    # converges in 1-2 iterations.
+    "grid": NavigationGame(random_instance, max_acceleration=3.0, max_turn_rate=2.0),
 }
+OBSERVATION_FRAMES = ("body", "world")
+
+
+def observation_options(observation_frame: str, problem: NavigationProblem) -> dict[str, bool]:
+    """``observe``'s options for a task's ``observation_frame`` on a game: the body frame, and
+    the heading error in it where the game's cost weighs the heading."""
+    if observation_frame not in OBSERVATION_FRAMES:
+        raise ValueError(
+            f"unicycle_navigation observation_frame={observation_frame!r}: expected one of {list(OBSERVATION_FRAMES)}"
+        )
+    return {"body_frame": observation_frame == "body", "heading_error": bool(problem.M[3, 3] > 0)}
 
 
 def navigation_game(name: str) -> NavigationGame:
@@ -151,9 +161,13 @@ def other_robots(n_agents: int, device=None) -> Tensor:
     return everyone.expand(n_agents, -1)[everyone[:, None] != everyone].view(n_agents, -1)
 
 
-def observe(state: Tensor, goals: Tensor, comm_radius: float, body_frame: bool = True) -> dict[str, Tensor]:
+def observe(
+    state: Tensor, goals: Tensor, comm_radius: float, body_frame: bool = True, heading_error: bool = False
+) -> dict[str, Tensor]:
     """Every robot's observation (module docstring) from states and goals [B, N, 4], in each
-    robot's body frame or (``body_frame=False``) as differences of world-frame states."""
+    robot's body frame or (``body_frame=False``) as differences of world-frame states. With
+    ``heading_error`` the body frame's own state ends with theta - theta_g in place of its
+    lateral velocity (always 0); the world frame's always does."""
     others = other_robots(state.shape[-2], state.device)
     position = state[..., :2]
     offsets = position[..., others, :] - position.unsqueeze(-2)  # [B, N, N - 1, 2]
@@ -163,6 +177,8 @@ def observe(state: Tensor, goals: Tensor, comm_radius: float, body_frame: bool =
         heading = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)  # [B, N, 2]
         velocity = speed * heading
         own = torch.cat((_body_frame(position - goals[..., :2], heading), _body_frame(velocity, heading)), -1)
+        if heading_error:
+            own = torch.cat((own[..., :3], (state[..., 3:] - goals[..., 3:])), -1)
         relative_velocity = velocity[..., others, :] - velocity.unsqueeze(-2)
         frame = heading.unsqueeze(-2)
         neighbours = torch.cat((_body_frame(offsets, frame), _body_frame(relative_velocity, frame)), -1)
@@ -218,6 +234,7 @@ class UnicycleNavigationScenario(BaseScenario):
         comm_radius: float = 0.5,
         proximity_weight: float = NavigationProblem.beta,
         observe_time: bool = False,
+        observation_frame: str = "body",
     ) -> World:
         self.game = navigation_game(game)
         if not isinstance(observe_time, bool):
@@ -246,6 +263,7 @@ class UnicycleNavigationScenario(BaseScenario):
         self.arena_side = sides[0]  # the same for every instance of N robots
         # The game's weights, d_prox, beta and dt: those of the instances DP-iLQR solves.
         self.problem = problems[0]
+        self.observation_options = observation_options(observation_frame, self.problem)
         self.horizon = horizon
         self.n_agents = n_agents
         self.comm_radius = comm_radius
@@ -315,7 +333,7 @@ class UnicycleNavigationScenario(BaseScenario):
         # Built once per step for every robot, then sliced: VMAS asks agent by agent.
         if self._view is None:
             self._view = {
-                **observe(self.state, self.goals, self.comm_radius, self.game.body_frame),
+                **observe(self.state, self.goals, self.comm_radius, **self.observation_options),
                 # Time to go, (K - k) / K: a feature the gains may depend on but no gain multiplies.
                 "own_features": ((self.horizon - self.time) / self.horizon).float()[:, None, None].expand(
                     -1, self.n_agents, 1

@@ -118,17 +118,27 @@ def test_observations_mask_robots_beyond_comm_radius():
     for key in world:
         assert torch.equal(world[key][:, :2], moved_world[key][:, :2]), key
 
+    # The body frame with the heading error (the paper game weighs the heading): it replaces the
+    # lateral velocity, always 0, and nothing else changes.
+    with_heading = observe(state, goals, comm_radius=0.5, body_frame=True, heading_error=True)
+    torch.testing.assert_close(with_heading["own_state"][0, 1], torch.tensor([-1.0, 0.0, 1.0, math.pi / 2]))
+    assert torch.equal(with_heading["own_state"][..., :3], obs["own_state"][..., :3])
+    assert torch.equal(with_heading["neighbour_states"], obs["neighbour_states"])
+
 
 @pytest.mark.parametrize("game", sorted(GAMES))
+@pytest.mark.parametrize("frame", ["body", "world"])
 @pytest.mark.parametrize("observe_time", [False, True])
-def test_observations_and_critic_state_are_those_of_the_game_state(game, observe_time):
+def test_observations_and_critic_state_are_those_of_the_game_state(game, frame, observe_time):
     task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml()
-    task.config.update(game=game, instance_seeds=[0, 1], n_agents=5, observe_time=observe_time)
+    task.config.update(game=game, instance_seeds=[0, 1], n_agents=5, observe_time=observe_time, observation_frame=frame)
     env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=0, device="cpu")()
     env = TransformedEnv(env, Compose(*task.get_env_transforms(env)))
     td = env.rollout(3, policy=None, break_when_any_done=False)[:, -1]["next"]
     scenario = env.base_env.scenario
-    expected = observe(scenario.state, scenario.goals, comm_radius=0.5, body_frame=GAMES[game].body_frame)
+    expected = observe(
+        scenario.state, scenario.goals, comm_radius=0.5, body_frame=frame == "body", heading_error=game == "paper"
+    )
     for key, value in expected.items():
         assert torch.equal(td[GROUP, "observation", key], value), key
     observed = set(td[GROUP, "observation"].keys())
@@ -183,6 +193,8 @@ def test_invalid_config_names_the_field():
         make_env(1, game="papers")
     with pytest.raises(ValueError, match="observe_time=1"):
         make_env(1, observe_time=1)
+    with pytest.raises(ValueError, match=r"observation_frame='robot': expected one of \['body', 'world'\]"):
+        make_env(1, observation_frame="robot")
 
 
 def test_task_composes_through_hydra_and_mappo_trains_one_iteration(registered, tmp_path):
@@ -220,7 +232,7 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
     results, policies = tmp_path / "results", tmp_path / "policies"
     comparison = navigation.compare(settings, results, policies, command="test")
     table = navigation.scalability(settings, results, policies, command="test")
-    swept = navigation.sweep(settings, results, command="test")
+    swept = navigation.sweep(settings, results, "test", variants=("world_gamma_1", "body_gamma_1_time"))
     per_size = navigation.scalability_per_size(replace(settings, scalability_agents=(3,)), results, policies, "test")
     model_based = navigation.backprop(settings, results, command="test")
 
@@ -250,7 +262,8 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
         assert row.per_agent_cost_mean == pytest.approx(row.normalized_cost_mean * 7**2)
     assert list(per_size.method) == ["attention_gain", "dp_ilqr"] and (per_size.n_agents == 3).all()
     assert (policies / "per_size" / "3_robots" / f"{GROUP}.pt").is_file()
-    assert list(swept.variant.unique()) == list(navigation.DEFAULT_SWEEP)
+    assert list(swept.variant.unique()) == ["world_gamma_1", "body_gamma_1_time"]
+    assert list(swept.groupby("variant", sort=False).observation_frame.first()) == ["world", "body"]
     # backprop: iterations 0, 2, 3 (every 2, and the last), each a descent on its own instances.
     curve = model_based[model_based.method == "backprop"]
     assert list(curve.iteration) == [0, 2, 3]

@@ -92,6 +92,7 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
     UnicycleNavigationClass,
     UnicycleNavigationTask,
     nearest_distances,
+    observation_options,
     observe,
     task_instance,
 )
@@ -134,6 +135,7 @@ class Settings:
     exploration_scale: float = 0.3
     # false: the exploration scale stays at exploration_scale (AttentionGainConfig.learn_scale).
     learn_scale: bool = True
+    observation_frame: str = "body"  # the task's (tasks/unicycle_navigation.py)
     evaluation_instances: int = 20
     ilqr_budgets: tuple[int, ...] = (*range(1, 11), ILQRSettings.max_iterations)
     scalability_agents: tuple[int, ...] = (4, 7, 8, 10, 15)
@@ -374,7 +376,13 @@ def mappo_experiment(
 def game_config(settings: Settings, n_agents: int = TRAINING_AGENTS) -> dict:
     """The task config of the settings' game, robots and observation (random instances)."""
     config = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_from_yaml().config
-    return {**config, "n_agents": n_agents, "game": settings.game, "observe_time": settings.observe_time}
+    return {
+        **config,
+        "n_agents": n_agents,
+        "game": settings.game,
+        "observe_time": settings.observe_time,
+        "observation_frame": settings.observation_frame,
+    }
 
 
 def train(
@@ -401,6 +409,7 @@ def backprop_instance(settings: Settings, seed: int, folder: str) -> tuple[list[
     task = navigation_task(game_config(settings), TRAINING_AGENTS, [seed])
     problem, side = task_instance(task.config, seed)
     game, horizon = GAMES[settings.game], task.config["max_steps"]
+    options = observation_options(settings.observation_frame, problem)
     experiment = mappo_experiment(settings, task, folder)
     actor = next(m for m in experiment.policy.modules() if isinstance(m, AttentionGain))
     bounds = torch.tensor([game.max_acceleration, game.max_turn_rate], dtype=DTYPE)
@@ -409,7 +418,7 @@ def backprop_instance(settings: Settings, seed: int, folder: str) -> tuple[list[
     def controls() -> torch.Tensor:
         x, us = problem.x0.unsqueeze(0), []
         for k in range(horizon):
-            observation = observe(x, goals, task.config["comm_radius"], game.body_frame)
+            observation = observe(x, goals, task.config["comm_radius"], **options)
             if settings.observe_time:
                 observation["own_features"] = torch.full((1, problem.n_agents, 1), (horizon - k) / horizon)
             u = bounds * torch.tanh(actor.feedback(observation)[..., :2].to(DTYPE))
@@ -537,20 +546,25 @@ def _gaps(rows: Sequence[dict], reference: dict) -> dict[str, float]:
     return {**({"iteration_100": gap[100]} if 100 in gap else {}), **named}
 
 
-# The sweep's variants (names say what they set; the rest is ``Settings``). The first four
-# (the default of ``--variants``) each change one thing from the one before; the lr variants
-# followed them on the paper game, where every one of the four climbed back after 8-15 iterations.
+# The sweep's variants (names say what they set; the rest is ``Settings``), in the order they
+# were run on the paper game. The world-frame ones each change one thing from the one before:
+# every one improved on standing still by at most 20% in 20 iterations and most climbed back
+# after 8-15; the learned scale grew throughout (the policy's entropy from 0.18 to 0.78 in 16
+# iterations of world_gamma_1_time), hence the fixed-scale ones; then the body frame.
+WORLD = {"observation_frame": "world"}
 SWEEP_VARIANTS = {
-    "gamma_0.99": dict(gamma=0.99, observe_time=False),
-    "gamma_1": dict(gamma=1.0, observe_time=False),
-    "gamma_1_time": dict(gamma=1.0, observe_time=True),
-    "gamma_1_time_scale_0.1": dict(gamma=1.0, observe_time=True, exploration_scale=0.1),
-    "gamma_1_time_lr_3e-4": dict(gamma=1.0, observe_time=True, lr=3e-4),
-    "gamma_1_time_scale_0.1_lr_3e-4": dict(gamma=1.0, observe_time=True, exploration_scale=0.1, lr=3e-4),
-    # The learned scale grew in every variant above (the policy's entropy from 0.18 to 0.78 in
-    # 16 iterations of gamma_1_time): fix it instead.
-    "gamma_1_time_fixed_scale_0.3": dict(gamma=1.0, observe_time=True, learn_scale=False),
-    "gamma_1_time_fixed_scale_0.1": dict(gamma=1.0, observe_time=True, exploration_scale=0.1, learn_scale=False),
+    "world_gamma_0.99": dict(**WORLD, gamma=0.99, observe_time=False),
+    "world_gamma_1": dict(**WORLD, gamma=1.0, observe_time=False),
+    "world_gamma_1_time": dict(**WORLD, gamma=1.0, observe_time=True),
+    "world_gamma_1_time_scale_0.1": dict(**WORLD, gamma=1.0, observe_time=True, exploration_scale=0.1),
+    "world_gamma_1_time_lr_3e-4": dict(**WORLD, gamma=1.0, observe_time=True, lr=3e-4),
+    "world_gamma_1_time_scale_0.1_lr_3e-4": dict(**WORLD, gamma=1.0, observe_time=True, exploration_scale=0.1, lr=3e-4),
+    "world_gamma_1_time_fixed_scale_0.3": dict(**WORLD, gamma=1.0, observe_time=True, learn_scale=False),
+    "world_gamma_1_time_fixed_scale_0.1": dict(
+        **WORLD, gamma=1.0, observe_time=True, exploration_scale=0.1, learn_scale=False
+    ),
+    "body_gamma_1_time": dict(observation_frame="body", gamma=1.0, observe_time=True),
+    "body_gamma_0.99": dict(observation_frame="body", gamma=0.99, observe_time=False),
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 

@@ -24,3 +24,7 @@ proximity_weight: 200.0
 # true: each robot also observes the time to go (K - k) / K (own_features), so its gains can vary
 # with time; false is the paper's time-invariant policy.
 observe_time: false
+# `body`: each robot observes in its own frame (forward/lateral goal error, speed, heading error
+# where the game weighs the heading); `world`: differences of world-frame states, the authors'
+# input (on the paper game MAPPO did not learn from it: results/navigation/paper/README.md).
+observation_frame: body
