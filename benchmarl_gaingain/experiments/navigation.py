@@ -13,7 +13,7 @@ results/navigation/<game>/ and policies/navigation/<game>/.
 (BenchMARL's Experiment API; MLP critic of the global state, one value per robot) on random
 instances of the 7-robot game: model-free, one policy for every instance. Deviations from
 BenchMARL's defaults, for the reasons in ``Settings``: gamma = 1, the time to go observed, an
-exploration scale of 0.3. Before training and after every iteration, the deterministic policy
+exploration scale of 0.1 and lr 3e-4. Before training and after every iteration, the deterministic policy
 plays a fixed set of evaluation instances (one batched env). DP-iLQR solves the same instances
 with a budget of t iLQR iterations per sub-problem, t = 1, 2, ... (tolerance 1e-6): its cost
 after t solver iterations. Writes comparison.csv, comparison.png, trajectories.png and
@@ -129,10 +129,14 @@ class Settings:
     envs: int = 60  # frames per iteration = envs * K: every env plays one whole game
     epochs: int = 5  # PPO passes over each iteration's frames
     minibatch_size: int = 1000
-    lr: float = 1e-3  # the paper's eta
+    # The paper's eta is 1e-3; on the paper game every variant at 1e-3 climbed back after 8-15
+    # iterations, and 3e-4 with the scale 0.1 was the one variant that descended throughout
+    # (results/navigation/paper/README.md, the sweeps).
+    lr: float = 3e-4
     # Initial std of the actions before the tanh squashing (BenchMARL's default is 1.0): on 2-robot
-    # games, 1.0 gave no improvement in 30k frames, 0.3 a third of the initial cost in 54k frames.
-    exploration_scale: float = 0.3
+    # grid games, 1.0 gave no improvement in 30k frames, 0.3 a third of the initial cost in 54k
+    # frames; 0.1 with lr 3e-4 on the paper game (above).
+    exploration_scale: float = 0.1
     # false: the exploration scale stays at exploration_scale (AttentionGainConfig.learn_scale).
     learn_scale: bool = True
     observation_frame: str = "body"  # the task's (tasks/unicycle_navigation.py)
