@@ -192,6 +192,11 @@ def observe(
     }
 
 
+def time_to_go(time: Tensor, horizon: int, n_agents: int) -> Tensor:
+    """(K - k) / K per env, as every robot's ``own_features`` [B, N, 1], for step counts [B]."""
+    return ((horizon - time) / horizon).float()[:, None, None].expand(-1, n_agents, 1)
+
+
 def nearest_distances(problem: NavigationProblem, states: Tensor) -> Tensor:
     """Distance of every robot to its nearest other robot, [..., N], for states [..., N, 4]."""
     distances = problem.pair_distances(states)  # [..., N, N]
@@ -334,14 +339,12 @@ class UnicycleNavigationScenario(BaseScenario):
         if self._view is None:
             self._view = {
                 **observe(self.state, self.goals, self.comm_radius, **self.observation_options),
-                # Time to go, (K - k) / K: a feature the gains may depend on but no gain multiplies.
-                "own_features": ((self.horizon - self.time) / self.horizon).float()[:, None, None].expand(
-                    -1, self.n_agents, 1
-                ),
                 "min_distance": nearest_distances(self.problem, self.state).float(),
                 "goal_distance": torch.linalg.vector_norm(self.state[..., :2] - self.goals[..., :2], dim=-1).float(),
                 "game_state": game_state(self.state, self.goals).float(),
             }
+            if self.observe_time:  # a feature the gains may depend on but no gain multiplies
+                self._view["own_features"] = time_to_go(self.time, self.horizon, self.n_agents)
         return self._view
 
     def observation(self, agent: Agent) -> dict[str, Tensor]:

@@ -4,6 +4,7 @@
     python -m benchmarl_gaingain.experiments.navigation scalability [--game paper|grid] [--quick]
     python -m benchmarl_gaingain.experiments.navigation scalability-per-size [--game paper|grid] [--quick]
     python -m benchmarl_gaingain.experiments.navigation sweep [--game paper|grid] [--quick]
+    python -m benchmarl_gaingain.experiments.navigation backprop [--game paper|grid] [--quick]
 
 ``--game`` is the task's preset (``tasks/unicycle_navigation.py``, GAMES): ``paper`` (default,
 the paper's game) or ``grid`` (the project's first game). Each game has its own folders,
@@ -34,6 +35,10 @@ policies/navigation/<game>/per_size/<N>_robots/robots.pt. (The paper retrains pe
 ``sweep``: short trainings (``sweep_iterations``) of the variants in SWEEP_VARIANTS (discount,
 time to go, exploration scale), scored like compare's, beside converged DP-iLQR. Writes
 sweep.csv, sweep.png and sweep.json.
+
+``backprop``: the authors' protocol as a labelled method: a fresh ours per evaluation instance,
+trained on it by backpropagation through the known dynamics and cost, beside converged DP-iLQR.
+Writes backprop.csv, backprop.png and backprop.json.
 
 Both methods are scored by the same code on the same instances: a plan (its controls) is rolled
 out by ``NavigationProblem.rollout`` and costed by ``NavigationProblem.agent_costs`` (the env's
@@ -95,6 +100,7 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
     observation_options,
     observe,
     task_instance,
+    time_to_go,
 )
 from benchmarl_gaingain.versions import package_versions
 
@@ -296,6 +302,12 @@ def solve_dp_ilqr(problems: Sequence[tuple[NavigationProblem, float]], budgets: 
     return rows, plans
 
 
+def converged_dp_ilqr(settings: Settings, problems: Sequence[tuple[NavigationProblem, float]]) -> dict:
+    """DP-iLQR's result row at the settings' largest iteration budget."""
+    (row,), _ = solve_dp_ilqr(problems, [max(settings.ilqr_budgets)])
+    return row
+
+
 def _save(figure: Figure, path: Path) -> None:
     with atomic_path(path) as partial:
         figure.savefig(partial, dpi=120)
@@ -404,11 +416,11 @@ def train(
     return experiment, evaluator
 
 
-def backprop_instance(settings: Settings, seed: int, folder: str) -> tuple[list[Plan], Plan]:
+def backprop_instance(settings: Settings, seed: int, folder: str) -> tuple[dict[int, Plan], Plan]:
     """The authors' protocol on one instance: a fresh ours (BenchMARL's actor for MAPPO) trained
     on that instance alone by Adam on its cost, differentiated through the known dynamics and
     cost (the deterministic controls, bounds * tanh(loc), rolled out from its start). Returns the
-    plans at iterations 0, ``backprop_eval_every``, ... and the last, and the policy's own
+    plans by iteration (0, ``backprop_eval_every``, ... and the last), and the policy's own
     deterministic plan in the VMAS env after training (the same controls, a check)."""
     task = navigation_task(game_config(settings), TRAINING_AGENTS, [seed])
     problem, side = task_instance(task.config, seed)
@@ -424,18 +436,18 @@ def backprop_instance(settings: Settings, seed: int, folder: str) -> tuple[list[
         for k in range(horizon):
             observation = observe(x, goals, task.config["comm_radius"], **options)
             if settings.observe_time:
-                observation["own_features"] = torch.full((1, problem.n_agents, 1), (horizon - k) / horizon)
+                observation["own_features"] = time_to_go(torch.tensor([k]), horizon, problem.n_agents)
             u = bounds * torch.tanh(actor.feedback(observation)[..., :2].to(DTYPE))
             us.append(u[0])
             x = unicycle_step(x, u, problem.dt)
         return torch.stack(us)  # [K, N, 2]
 
     optimizer = torch.optim.Adam(actor.parameters(), lr=settings.backprop_lr)
-    plans = []
+    plans = {}
     for iteration in range(settings.backprop_iterations + 1):
         us = controls()
         if iteration % settings.backprop_eval_every == 0 or iteration == settings.backprop_iterations:
-            plans.append(Plan(problem, side, us.detach()))
+            plans[iteration] = Plan(problem, side, us.detach())
         if iteration == settings.backprop_iterations:
             break
         loss = problem.agent_costs(problem.rollout(us), us).mean() / side**2
@@ -458,14 +470,13 @@ def backprop(settings: Settings, results_dir: Path, command: str) -> pd.DataFram
         with tempfile.TemporaryDirectory() as folder:
             plans, played = backprop_instance(settings, seed, folder)
         per_instance.append(plans)
-        mismatch = max(mismatch, (played.us - plans[-1].us).abs().max().item())
-    iterations = [*range(0, settings.backprop_iterations, settings.backprop_eval_every), settings.backprop_iterations]
+        mismatch = max(mismatch, (played.us - plans[settings.backprop_iterations].us).abs().max().item())
+    iterations = list(per_instance[0])
     rows = [
-        {"method": "backprop", "iteration": iteration, **scores([plans[i] for plans in per_instance])}
-        for i, iteration in enumerate(iterations)
+        {"method": "backprop", "iteration": iteration, **scores([plans[iteration] for plans in per_instance])}
+        for iteration in iterations
     ]
-    (reference,), _ = solve_dp_ilqr([(plans[0].problem, plans[0].side) for plans in per_instance],
-                                    [max(settings.ilqr_budgets)])
+    reference = converged_dp_ilqr(settings, [(plans[0].problem, plans[0].side) for plans in per_instance])
     table = pd.DataFrame([*rows, {**reference, "method": "dp_ilqr"}])
     _write_table(table, results_dir / "backprop.csv")
     figure = Figure(figsize=(7, 4.5), layout="constrained")
@@ -580,8 +591,7 @@ def sweep(
     scored on the evaluation instances beside DP-iLQR's converged plans; writes sweep.csv/png/json."""
     seeds = evaluation_seeds(settings.evaluation_instances)
     config = game_config(settings)
-    problems = [task_instance(config, seed) for seed in seeds]
-    (reference,), _ = solve_dp_ilqr(problems, [max(settings.ilqr_budgets)])
+    reference = converged_dp_ilqr(settings, [task_instance(config, seed) for seed in seeds])
     rows = []
     for name in tqdm(variants, desc="variants"):
         changes = SWEEP_VARIANTS[name]
@@ -647,7 +657,7 @@ def format_scalability(table: pd.DataFrame) -> str:
 def _size_rows(settings: Settings, plans: Sequence[Plan]) -> list[dict]:
     """Ours' row on its plans for one team size, and DP-iLQR's row on the same instances."""
     n_agents, side = plans[0].problem.n_agents, plans[0].side
-    (ilqr_row,), _ = solve_dp_ilqr([(plan.problem, plan.side) for plan in plans], [max(settings.ilqr_budgets)])
+    ilqr_row = converged_dp_ilqr(settings, [(plan.problem, plan.side) for plan in plans])
     return [
         {"method": "attention_gain", "n_agents": n_agents, "arena_side": side, **scores(plans)},
         {**ilqr_row, "method": "dp_ilqr", "n_agents": n_agents, "arena_side": side},
