@@ -4,11 +4,16 @@ Hydra imports every module under ``hydra_plugins`` before composing a config, an
 more than once; `register` therefore only adds entries and is safe to call repeatedly. Any
 import error propagates: a half-registered plugin would surface later as a confusing
 "unknown model" error instead of the real cause.
+
+`register` also sets glibc's malloc to keep freed memory (``allocator.py``): every BenchMARL
+run in an environment with this plugin, whatever its model or task, then trains without paging
+its activations in anew at every step, so runs compared with each other train alike.
 """
 
 from benchmarl.environments import task_config_registry
 from benchmarl.models import model_config_registry
 
+from benchmarl_gaingain.allocator import keep_freed_memory
 from benchmarl_gaingain.models.attention_gain import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.tasks.perimeter_defence import TASKS as PERIMETER_TASKS
@@ -26,6 +31,7 @@ TASKS = {
 
 
 def register() -> None:
+    keep_freed_memory()
     for registry, entries in ((model_config_registry, MODEL_CONFIGS), (task_config_registry, TASKS)):
         for name, entry in entries.items():
             registered = registry.setdefault(name, entry)

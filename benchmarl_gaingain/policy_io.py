@@ -42,6 +42,7 @@ from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.distributions import TanhNormal
 
+from benchmarl_gaingain.models import activations
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_paths
 from benchmarl_gaingain.plugin import register
@@ -71,6 +72,7 @@ POLICY_FILE_GLOBALS = (
     *model_config_registry.values(),
     SequenceModelConfig,
     torch.nn.Linear,
+    activations.Tanh,
     *(getattr(torch.nn.modules.activation, name) for name in torch.nn.modules.activation.__all__),
     *(getattr(torch_geometric.nn.conv, name) for name in torch_geometric.nn.conv.__all__
       if isinstance(getattr(torch_geometric.nn.conv, name), type)),

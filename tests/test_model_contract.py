@@ -108,6 +108,6 @@ def test_bad_config_values_are_refused_by_name(field, value, expected):
 def test_yaml_naming_a_missing_class_names_the_file_and_field(tmp_path):
     text = YAML_PATH.read_text()
     path = tmp_path / "attention_gain.yaml"
-    path.write_text(text.replace("beta_class: torch.nn.Tanh", "beta_class: torch.nn.Nope"))
+    path.write_text(text.replace("beta_class: benchmarl_gaingain.models.activations.Tanh", "beta_class: torch.nn.Nope"))
     with pytest.raises(ValueError, match=f"{path}: beta_class='torch.nn.Nope' does not name an importable class"):
         AttentionGainConfig.get_from_yaml(str(path))

@@ -13,7 +13,7 @@ from benchmarl.environments import VmasTask
 from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models import MlpConfig, model_config_registry, SequenceModelConfig
 
-from benchmarl_gaingain.models import AttentionGainConfig
+from benchmarl_gaingain.models import activations, AttentionGainConfig
 from benchmarl_gaingain.plugin import register
 
 TINY_EXPERIMENT = dict(
@@ -59,7 +59,7 @@ def test_model_attention_gain_composes_and_defaults_to_mappo():
     assert cfg.hydra.runtime.choices.algorithm == "mappo"
     config = load_model_config_from_hydra(cfg.model)
     assert isinstance(config, AttentionGainConfig)
-    assert list(config.num_cells) == [64, 64] and config.beta_class is torch.nn.Tanh
+    assert list(config.num_cells) == [64, 64] and config.beta_class is activations.Tanh
 
 
 def test_command_line_algorithm_wins_over_the_default():

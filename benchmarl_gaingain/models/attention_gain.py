@@ -84,15 +84,17 @@ class SelfAttentionLayer(nn.Module):
 
     def attend(self, projected: Tensor, neighbours: Tensor) -> Tensor:
         """softmax(Q K^T / sqrt(d)) V per agent over its tokens [..., n_tokens, 3 * out], a
-        non-neighbour key masked out (weight exactly 0). The 1/sqrt(d) logit scale keeps
-        tanh-bounded logits from saturating the softmax. One fused kernel, forward and backward:
-        faster on CPU than the product, mask, softmax and product it replaces. The agent's own
-        token is always a neighbour, so no row is fully masked."""
+        non-neighbour key masked out (logit -inf, weight exactly 0). The 1/sqrt(d) logit scale
+        keeps tanh-bounded logits from saturating the softmax. Written as two batched products
+        and a softmax: with 8 tokens per agent this is 15-20% faster on CPU, forward and
+        backward, than torch's fused scaled_dot_product_attention, whose kernel is made for
+        long sequences (results/bench/README.md). The agent's own token is always a
+        neighbour, so no row is fully masked."""
         n_tokens, width = projected.shape[-2], projected.shape[-1] // 3
-        # the kernel's canonical [batch, heads, tokens, width] (one head; ONNX export needs 4D)
-        query, key, value = projected.reshape(-1, 1, n_tokens, 3 * width).chunk(3, dim=-1)
-        mask = neighbours.reshape(-1, 1, 1, n_tokens)
-        attended = nn.functional.scaled_dot_product_attention(query, key, value, attn_mask=mask)
+        query, key, value = projected.reshape(-1, n_tokens, 3 * width).chunk(3, dim=-1)
+        logits = torch.bmm(query, key.transpose(-1, -2)).mul_(1.0 / math.sqrt(width))
+        logits = logits.masked_fill_(~neighbours.reshape(-1, 1, n_tokens), -math.inf)
+        attended = torch.bmm(logits.softmax(dim=-1), value)
         return attended.reshape(*projected.shape[:-1], width)
 
     def transform(self, attended: Tensor) -> Tensor:

@@ -4,9 +4,11 @@ name: attention_gain
 # the last one outputs one U x X gain block per neighbour token).
 num_cells: [64, 64]
 # Activations of eq:layers: beta on queries/keys/values, chi after attention, psi after D_w.
-beta_class: torch.nn.Tanh
-chi_class: torch.nn.Tanh
-psi_class: torch.nn.Tanh
+# The package's Tanh is torch.nn.Tanh computed through the logistic function, several times
+# faster on CPUs where torch's tanh is slow (models/activations.py); any torch.nn class works.
+beta_class: benchmarl_gaingain.models.activations.Tanh
+chi_class: benchmarl_gaingain.models.activations.Tanh
+psi_class: benchmarl_gaingain.models.activations.Tanh
 
 # Neighbours are tokens within this distance of the agent; null = every token is a neighbour.
 comm_radius: null

@@ -12,10 +12,11 @@ gnn_class: torch_geometric.nn.conv.GATv2Conv
 gnn_kwargs:
   add_self_loops: false
 
-# Node-wise feature encoder before the graph layer (the paper's [256, 256, 256], Tanh);
+# Node-wise feature encoder before the graph layer (the paper's [256, 256, 256], Tanh: the
+# package's, models/activations.py);
 # [] = none, the graph layer reads the inputs directly as in BenchMARL's gnn.
 encoder_num_cells: [256, 256, 256]
-encoder_activation_class: torch.nn.Tanh
+encoder_activation_class: benchmarl_gaingain.models.activations.Tanh
 
 # Where the positions for the graph come from: position_key names a dict-observation entry (it
 # then also gives edge attributes [relative position, distance], as in BenchMARL's gnn);
