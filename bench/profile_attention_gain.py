@@ -1,7 +1,7 @@
 """Where one MAPPO minibatch step of the attention gain actor goes, against the MLP actor and the
 FLOP floor of this core.
 
-    OMP_NUM_THREADS=1 python bench/profile_attention_gain.py [--minibatch 400] [--steps 30] [--threads 1]
+    OMP_NUM_THREADS=1 python bench/profile_attention_gain.py [--minibatch 400] [--steps 30] [--threads 1] [--name NAME]
 
 One step is what MAPPO does per minibatch for the actor: the forward pass on a minibatch of
 frames of gaingain/simple_tag_3v3's pursuer group (3 agents, real observations from the task's
@@ -11,16 +11,17 @@ own spec), a backward pass of a scalar loss of the actions, and an Adam step. Th
   contraction of eq:final_action, the scale head), backward and the optimizer, in ms per step;
 - the FLOPs of one step (torch.utils.flop_counter) and the GFLOP/s it achieves, against a
   1024 x 1024 matmul on the same thread: the floor a step of that many FLOPs could reach;
-- the same step for BenchMARL's MLP [256, 256, 256] actor;
+- the same step for the sweep's MLP [256, 256, 256] actor (conf/model/layers/mlp_3x256.yaml);
 - the fraction of tokens that are neighbours (only their rows are computed, NeighbourRows).
 
-It writes results/bench/profile_attention_gain_<threads>threads.json and .csv (command,
-versions, numbers); an existing file is kept unless --overwrite.
+It writes results/bench/<name>.json and .csv (command, versions, numbers; the name defaults to
+profile_attention_gain_<threads>threads); an existing file is kept unless --overwrite.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.resources
 import sys
 import time
 from pathlib import Path
@@ -39,6 +40,7 @@ from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Task
 from benchmarl_gaingain.versions import package_versions
 
 GROUP = "pursuer"
+LAYERS = importlib.resources.files("benchmarl_gaingain.conf") / "model" / "layers"
 OUT = Path("results/bench")
 
 
@@ -146,16 +148,17 @@ def main() -> None:
     parser.add_argument("--minibatch", type=int, default=400, help="frames per minibatch (MAPPO default: 6000 / 15)")
     parser.add_argument("--steps", type=int, default=30, help="timed steps per measurement")
     parser.add_argument("--threads", type=int_at_least(1), default=1, help="torch threads")
-    parser.add_argument("--overwrite", action="store_true", help="replace an earlier profile in results/bench/")
+    parser.add_argument("--name", default=None, help="output file name under results/bench/ (default from the threads)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier profile of the same name")
     args = parser.parse_args()
-    name = f"profile_attention_gain_{args.threads}threads"
+    name = args.name or f"profile_attention_gain_{args.threads}threads"
     claim_output_dir(OUT, args.overwrite, [f"{name}.json", f"{name}.csv"])
     torch.set_num_threads(args.threads)
 
     specs = group_specs()
     batch = minibatch(specs, args.minibatch)
     ours = build(AttentionGainConfig.get_from_yaml(), specs)
-    mlp = build(MlpConfig.get_from_yaml(), specs)  # BenchMARL's mlp.yaml: [256, 256, 256], Tanh
+    mlp = build(MlpConfig.get_from_yaml(str(LAYERS / "mlp_3x256.yaml")), specs)
     floor = matmul_gflops()
 
     rows = []

@@ -120,7 +120,8 @@ class NeighbourRows:
         return x.reshape(-1, x.shape[-1]).index_select(0, self.index)
 
     def unpack(self, rows: Tensor) -> Tensor:  # [rows, F] -> [*shape, F], zeros elsewhere
-        padded = rows.new_zeros(self.shape.numel(), rows.shape[-1]).index_copy(0, self.index, rows)
+        # in place into fresh zeros: one pass fewer than index_copy's copy of them
+        padded = rows.new_zeros(self.shape.numel(), rows.shape[-1]).index_copy_(0, self.index, rows)
         return padded.view(*self.shape, rows.shape[-1])
 
 
