@@ -10,10 +10,15 @@ The actors run one after another (never two at once: they would slow each other)
 the critic BenchMARL's algorithm builds from the MLP [256, 256, 256] and BenchMARL's default
 experiment (6000 frames per MAPPO iteration, 45 epochs x 15 minibatches per group) unless told
 otherwise. ``--envs`` sets the environments per worker at the same frames per batch (so fewer
-steps each). The first iteration is a warm-up and is not timed. Prints, per actor, seconds of
-collection and of each group's training per iteration, the total and the ratio to the MLP, and
-writes them to results/bench/<name>.json (command, seed, settings, versions; an existing file
-is kept unless --overwrite).
+steps each). The first iteration is a warm-up and is not timed.
+
+This machine's speed drifts by tens of percent within minutes, so ``--rounds N`` times the
+actors N times over in turn (mlp, ours, gnn, mlp, ours, gnn, ...), and the ratio to the MLP is
+taken within each round, against the MLP timed minutes away rather than an hour away; the
+table gives the median over rounds. Prints, per actor, seconds of collection and of each
+group's training per iteration, the total and the ratio to the MLP, and writes them to
+results/bench/<name>.json (command, seed, settings, versions, every round; an existing file is
+kept unless --overwrite).
 """
 
 from __future__ import annotations
@@ -121,6 +126,7 @@ def main() -> None:
     parser.add_argument("--envs", type=int_at_least(1), default=None, help="environments per worker (BenchMARL's default: 10), same frames per batch")
     parser.add_argument("--threads", type=int_at_least(1), default=1, help="torch threads")
     parser.add_argument("--device", default="cpu", help="sampling and training device, e.g. cuda")
+    parser.add_argument("--rounds", type=int_at_least(1), default=1, help="times over every actor in turn; ratios within each round")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--name", default=None, help="output file name under results/bench/ (default from the settings)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result of the same name")
@@ -137,13 +143,17 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     rows = []
-    for model in args.models:
-        rows.append(time_actor(model, args))
-        print(f"{model}: {rows[-1]['total']:.1f} s per iteration", flush=True)
-    table = pd.DataFrame(rows).drop(columns="iterations")
+    for round_index in range(args.rounds):
+        for model in args.models:
+            rows.append({"round": round_index, **time_actor(model, args)})
+            print(f"round {round_index}, {model}: {rows[-1]['total']:.1f} s per iteration", flush=True)
+    rounds = pd.DataFrame(rows).drop(columns="iterations")
     if "mlp" in args.models:
-        table["ratio to mlp"] = (table["total"] / table.set_index("actor").loc["mlp", "total"]).round(2)
-    print(f"\n{args.task}, {args.algorithm}, {args.threads} thread(s), {args.device}; seconds per iteration")
+        mlp_total = rounds[rounds["actor"] == "mlp"].set_index("round")["total"]
+        rounds["ratio to mlp"] = (rounds["total"] / rounds["round"].map(mlp_total)).round(2)
+    table = rounds.drop(columns="round").groupby(["actor", "envs x steps"], sort=False).median().round(2).reset_index()
+    print(f"\n{args.task}, {args.algorithm}, {args.threads} thread(s), {args.device}; seconds per iteration, "
+          f"median of {args.rounds} round(s)")
     print(table.to_string(index=False))
     write_json(
         OUT / f"{name}.json",
@@ -154,8 +164,10 @@ def main() -> None:
             "seed": args.seed,
             "threads": args.threads,
             "device": args.device,
+            "rounds": args.rounds,
             "table": table.to_dict("records"),
-            "per_iteration": {row["actor"]: row["iterations"] for row in rows},
+            "per_round": rounds.to_dict("records"),
+            "per_iteration": [{"round": row["round"], "actor": row["actor"], "iterations": row["iterations"]} for row in rows],
             "versions": package_versions(),
         },
     )

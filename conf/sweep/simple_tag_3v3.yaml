@@ -12,10 +12,9 @@
 # Deviation from BenchMARL's defaults: each 6000-frame batch is collected as 60 environments x
 # 100 steps instead of 10 x 600. An episode lasts 100 steps, so both are 60 whole episodes of the
 # same policy (the same data distribution) and only the number of VMAS calls drops, 6x
-# (bench/collection_shape.py, results/bench/). Threads: the MLP's and the
-# GNN's runs train 1.5x faster on both cores (torch's default); ours' do not (its 8-token attention
-# kernel slows down with a second thread), so run ours' part with OMP_NUM_THREADS=1, e.g.
-#   OMP_NUM_THREADS=1 python -m benchmarl.run +sweep=simple_tag_3v3 model=attention_gain
+# (bench/collection_shape.py, results/bench/). Threads: every architecture trains faster on both
+# of this machine's cores (torch's default), ours included since its attention is two batched
+# products instead of torch's fused kernel, which slowed down with a second thread
 # (results/bench/README.md).
 defaults:
   - override /task: gaingain/simple_tag_3v3
