@@ -21,6 +21,7 @@ def test_cuda_throughput_skips_cleanly_without_a_gpu(tmp_path):
 
 
 @pytest.mark.parametrize("argument, message", [("--iterations=0", "0: expected an integer of at least 1"),
+                                               ("--rounds=0", "0: expected an integer of at least 1"),
                                                ("--task=vmas/nope", "'vmas/nope' is not a BenchMARL task")])
 def test_throughput_refuses_bad_settings(tmp_path, argument, message):
     result = subprocess.run([sys.executable, str(BENCH / "train_throughput.py"), argument],
