@@ -5,16 +5,17 @@ torch's CPU tensors come from malloc. glibc serves a large block (over its mmap 
 128 KiB until the first large free, at most 32 MiB) with a fresh mmap and gives it back on
 free, and trims the top of the heap once more than its trim threshold is free. A MAPPO step
 allocates and frees tens of MB of activations, so every step touches those pages anew: on this
-project's machine one minibatch step of the attention gain actor took about 6 600 minor page
-faults (17-21 ms of system time and slower user time around it), 176-184 ms against 97-111 ms
-with the settings below, and BenchMARL's MLP [256, 256, 256] 39-47 ms against 26-29 ms
+project's machine one minibatch step of the attention gain actor took 5 600-7 400 minor page
+faults (17-21 ms of system time, and slower user time around it), 131-184 ms against 97-137 ms
+with the settings below, and the MLP [256, 256, 256] 39-47 ms against 26-35 ms
 (results/bench/README.md). With them, freed blocks stay in the heap for the next step; the
 cost is that the process keeps its peak heap resident instead of returning it.
 
 ``keep_freed_memory`` is called when this package registers itself with BenchMARL (on import,
 and by the hydra plugin of ``python -m benchmarl.run``), so every run in the environment, any
 model on any task, trains the same way, and the benches time every model alike.
-``GAINGAIN_KEEP_FREED_MEMORY=0`` leaves malloc as it is. Elsewhere than glibc (macOS, musl) there is no ``mallopt`` and nothing is changed.
+``GAINGAIN_KEEP_FREED_MEMORY=0`` leaves malloc as it is. Elsewhere than glibc (macOS, musl)
+there is no ``mallopt`` and nothing is changed.
 """
 
 from __future__ import annotations

@@ -20,6 +20,17 @@ import torch
 from torch import nn, Tensor
 
 
+def traced_or_transformed(x: Tensor) -> bool:
+    """Whether ``x`` flows through a graph being traced (TorchScript, ONNX, torch.compile) or a
+    torch.func transform (torchrl's losses vmap critics over parameter sets): calls that must
+    use ops those know, with shapes that do not depend on the data."""
+    return (
+        torch.jit.is_tracing()
+        or torch.compiler.is_compiling()
+        or torch._C._functorch.is_functorch_wrapped_tensor(x)
+    )
+
+
 def logistic_tanh(x: Tensor) -> Tensor:
     """tanh(x) as 2 sigmoid(2x) - 1."""
     return torch.sigmoid(2 * x) * 2 - 1
@@ -46,14 +57,8 @@ class Tanh(nn.Tanh):
     """torch.nn.Tanh computed as 2 sigmoid(2x) - 1 (module docstring)."""
 
     def forward(self, x: Tensor) -> Tensor:
-        # The custom backward only where autograd records a plain tensor; traced graphs (the
-        # TorchScript and ONNX exports) and torch.func transforms get the same numbers from
-        # ops they know.
-        plain = not (
-            torch.jit.is_tracing()
-            or torch.compiler.is_compiling()
-            or torch._C._functorch.is_functorch_wrapped_tensor(x)
-        )
-        if plain and x.requires_grad and torch.is_grad_enabled():
+        # The custom backward only where autograd records a plain tensor; traced graphs and
+        # torch.func transforms get the same numbers from ops they know.
+        if x.requires_grad and torch.is_grad_enabled() and not traced_or_transformed(x):
             return _LogisticTanhFunction.apply(x)
         return logistic_tanh(x)

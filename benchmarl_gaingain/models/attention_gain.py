@@ -26,6 +26,7 @@ from benchmarl.utils import _class_from_name, _read_yaml_config
 from tensordict import TensorDictBase
 from torch import nn, Tensor
 
+from benchmarl_gaingain.models.activations import traced_or_transformed
 from benchmarl_gaingain.models.relay import PursuitEvasionRelay
 from benchmarl_gaingain.models.tokens import (
     append_extra_tokens,
@@ -145,12 +146,7 @@ class AttentionStack(nn.Module):
         per-agent parameter sets compute every token, and so do calls whose shapes must not
         depend on the data: graphs traced for export, and torch.func transforms (torchrl's
         losses vmap critics over parameter sets)."""
-        fixed_shapes = (
-            torch.jit.is_tracing()
-            or torch.compiler.is_compiling()
-            or torch._C._functorch.is_functorch_wrapped_tensor(x)
-        )
-        if not self.shared or fixed_shapes:
+        if not self.shared or traced_or_transformed(x):
             for layer in self.layers:
                 x = layer(x, neighbours)
             return x
