@@ -21,7 +21,6 @@ there is no ``mallopt`` and nothing is changed.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import logging
 import os
 
@@ -48,7 +47,7 @@ def keep_freed_memory() -> bool:
         raise ValueError(f"{ENV_SWITCH}={switch!r}: expected 1 (keep freed memory, the default) or 0")
     _applied = False
     if switch == "1":
-        libc = _glibc()
+        libc = glibc()
         if libc is not None:
             _applied = bool(
                 libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
@@ -62,11 +61,10 @@ def keep_freed_memory() -> bool:
     return _applied
 
 
-def _glibc():
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return None
-    libc = ctypes.CDLL(name)
+def glibc():
+    """The process's own C library when it is glibc, else None. Read from the symbols already
+    loaded (no library search, which runs ldconfig in a subprocess at every import)."""
+    libc = ctypes.CDLL(None)
     if not hasattr(libc, "mallopt") or not hasattr(libc, "gnu_get_libc_version"):
         return None
     libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]

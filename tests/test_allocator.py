@@ -1,12 +1,11 @@
 """glibc's malloc keeps freed memory once the package is imported, unless switched off."""
 
-import ctypes.util
 import subprocess
 import sys
 
 import pytest
 
-from benchmarl_gaingain.allocator import ENV_SWITCH
+from benchmarl_gaingain.allocator import ENV_SWITCH, glibc
 
 # Fills 16 blocks of 4 MiB, frees them, and prints the minor page faults of filling them again:
 # kept, the freed heap is reused; left to glibc, the free heap above its trim threshold went
@@ -32,12 +31,7 @@ def run_faults(switch):
     return applied == "True", int(faults)
 
 
-def glibc():
-    name = ctypes.util.find_library("c")
-    return name is not None and hasattr(ctypes.CDLL(name), "gnu_get_libc_version")
-
-
-@pytest.mark.skipif(not glibc(), reason="mallopt is glibc's")
+@pytest.mark.skipif(glibc() is None, reason="mallopt is glibc's")
 def test_freed_blocks_are_reused_instead_of_paged_in_again():
     kept, faults_kept = run_faults("1")
     left, faults_left = run_faults("0")
