@@ -36,10 +36,11 @@ def _simple_tag_entity_blocks(n_landmarks, n_others):
 
 @pytest.mark.parametrize("radius", [0.3, 0.7, 1.2])
 @pytest.mark.parametrize("teams", [(3, 1), (2, 4)])
-def test_non_neighbour_state_leaves_actions_bit_identical(radius, teams):
+@pytest.mark.parametrize("gain_layer_width", [None, 16])
+def test_non_neighbour_state_leaves_actions_bit_identical(radius, teams, gain_layer_width):
     n_adv, n_good = teams
     torch.manual_seed(0)
-    model = simple_tag_model(n_adversaries=n_adv, n_good=n_good, comm_radius=radius)
+    model = simple_tag_model(n_adversaries=n_adv, n_good=n_good, comm_radius=radius, gain_layer_width=gain_layer_width)
     obs = random_observation(model, batch=(64,))
     before = act(model, obs)
     n_others = n_adv + n_good - 1
@@ -386,3 +387,21 @@ def test_neighbour_rows_compute_the_same_gains_and_gradients_as_every_token():
     assert torch.equal(packed_gains, every_gains)
     for a, b in zip(packed_grads, every_grads):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)  # the weight gradients sum rows in another order
+
+
+def test_gain_layer_width_sets_the_last_attention_and_keeps_the_gain_block():
+    """gain_layer_width widens the last layer's queries, keys and values only; D_W still maps
+    them to one U x X block per token, and the gains still start at zero."""
+    torch.manual_seed(0)
+    narrow = simple_tag_model(comm_radius=0.7)
+    wide = simple_tag_model(comm_radius=0.7, gain_layer_width=16, zero_init_gains=True)
+    narrow_last, wide_last = narrow.gain_net.layers[-1], wide.gain_net.layers[-1]
+    block = narrow_last.output.weight.shape[-1]
+    assert narrow_last.query_key_value.weight.shape[-1] == 3 * block
+    assert wide_last.query_key_value.weight.shape[-1] == 3 * 16
+    assert wide_last.output.weight.shape[-2:] == (16, block)
+    assert [layer.output.weight.shape for layer in wide.gain_net.layers[:-1]] == [
+        layer.output.weight.shape for layer in narrow.gain_net.layers[:-1]
+    ]
+    obs = random_observation(wide, batch=(8,))
+    assert torch.equal(act(wide, obs), torch.zeros_like(act(wide, obs)))

@@ -89,6 +89,8 @@ def test_auto_refuses_a_layout_that_one_team_does_not_fit(tmp_path):
         ("zero_init_gains", "maybe", "zero_init_gains='maybe': expected true or false"),
         ("zero_init_gains", "no", "zero_init_gains='no': expected true or false"),
         ("learn_scale", 0, "learn_scale=0: expected true or false"),
+        ("gain_layer_width", 0, "gain_layer_width=0: expected a positive int or None"),
+        ("gain_layer_width", 8.0, "gain_layer_width=8.0: expected a positive int or None"),
         ("comm_radius", True, "comm_radius=True: expected a distance >= 0"),
         ("comm_radius", "abc", "comm_radius='abc': expected a distance >= 0"),
         ("comm_radius", -1.0, "comm_radius=-1.0: expected a distance >= 0"),

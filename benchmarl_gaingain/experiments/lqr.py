@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out DIR]
         [--methods ...] [--proximity-game proximity|proximity_paper] [--episode-budget E]
-        [--lr-final-fraction F] [--overwrite]
+        [--lr-final-fraction F] [--gain-layer-width W|none] [--model-based-lr LR] [--overwrite]
 
 One game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0), played
 as two games (``GAMES``) that differ in the communication graph W(k), which both masks the cost
@@ -181,6 +181,10 @@ class Settings:
     lmbda: float = 0.95
     reward_scale: float = 1000.0
     scale_mapping: str = "biased_softplus_0.005_0.00001"  # initial scale 0.005, floor 1e-5
+    # Features of ours' last attention layer (AttentionGainConfig.gain_layer_width). None, the
+    # yaml's default, makes it one feature wide here (U X = 1), and ours then stalls far above
+    # its class optimum even with the exact gradient (results/lqr/README.md).
+    gain_layer_width: Optional[int] = 64
 
     @property
     def rl_iterations(self) -> int:
@@ -396,6 +400,8 @@ def mappo_experiment(
     config.create_json = False
     config.checkpoint_at_end = False
     config.save_folder = save_folder
+    model = AttentionGainConfig.get_from_yaml()
+    model.gain_layer_width = settings.gain_layer_width
     algorithm = MappoConfig.get_from_yaml()
     algorithm.use_tanh_normal = False
     algorithm.scale_mapping = settings.scale_mapping
@@ -403,7 +409,7 @@ def mappo_experiment(
     return Experiment(
         task=task,
         algorithm_config=algorithm,
-        model_config=AttentionGainConfig.get_from_yaml(),
+        model_config=model,
         critic_model_config=MlpConfig.get_from_yaml(),
         seed=seed,
         config=config,
@@ -577,6 +583,16 @@ def write_csv(path: Path, rows: List[dict]) -> None:
         writer.writerows(rows)
 
 
+def gain_layer_width(text: str) -> Optional[int]:
+    """``--gain-layer-width``: a positive int, or ``none`` (U X features, the yaml's default)."""
+    if text.lower() == "none":
+        return None
+    try:
+        return int_at_least(1)(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive int or none") from None
+
+
 def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run), into results/lqr/quick")
@@ -588,6 +604,9 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--proximity-game", choices=[g for g in GAMES if g != "known"], default="proximity")
     parser.add_argument("--episode-budget", type=int_at_least(1), help="training episodes per method, instead of the scale's")
     parser.add_argument("--lr-final-fraction", type=float, help="ours: MAPPO's last learning rate over its first (linear decay; default 1, constant)")
+    parser.add_argument("--gain-layer-width", type=gain_layer_width, default=argparse.SUPPRESS,
+                        help=f"ours: features of the last attention layer, or none (U X = 1); default {SETTINGS['full'].gain_layer_width}")
+    parser.add_argument("--model-based-lr", type=float, help=f"backprop and reinforce: Adam's learning rate; default {SETTINGS['full'].model_based_lr}")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     if args.lr_final_fraction is not None and not 0.0 < args.lr_final_fraction <= 1.0:
@@ -607,6 +626,12 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
     if args.lr_final_fraction is not None:
         settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
+    if "gain_layer_width" in vars(args):
+        settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)
+    if args.model_based_lr is not None:
+        if not args.model_based_lr > 0:
+            parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
+        settings = dataclasses.replace(settings, model_based_lr=args.model_based_lr)
 
     games = {"known": "known", "proximity": args.proximity_game}
     known = lqr_task("known")

@@ -67,12 +67,14 @@ class GroupLinear(nn.Module):
 
 class SelfAttentionLayer(nn.Module):
     """One layer of eq:layers: Q = A X, K = B X, V = C X,
-    Y = chi(softmax(beta(Q) beta(K)^T) beta(V)) over neighbour tokens only, X' = psi(D Y)."""
+    Y = chi(softmax(beta(Q) beta(K)^T) beta(V)) over neighbour tokens only, X' = psi(D Y).
+    Q, K, V have ``width`` features (default ``out_features``); D maps them to ``out_features``."""
 
-    def __init__(self, n_param_sets, in_features, out_features, beta, chi, psi, device=None):
+    def __init__(self, n_param_sets, in_features, out_features, beta, chi, psi, device=None, width=None):
         super().__init__()
-        self.query_key_value = GroupLinear(n_param_sets, in_features, 3 * out_features, device)
-        self.output = GroupLinear(n_param_sets, out_features, out_features, device)
+        width = out_features if width is None else width
+        self.query_key_value = GroupLinear(n_param_sets, in_features, 3 * width, device)
+        self.output = GroupLinear(n_param_sets, width, out_features, device)
         self.beta, self.chi, self.psi = beta(), chi(), psi()
 
     def forward(self, x: Tensor, neighbours: Tensor) -> Tensor:
@@ -127,14 +129,16 @@ class NeighbourRows:
 
 
 class AttentionStack(nn.Module):
-    """W layers of eq:layers; the last one is linear so gains are not bounded by psi."""
+    """W layers of eq:layers; the last one is linear so gains are not bounded by psi. Its
+    queries, keys and values have ``last_width`` features (None: as many as its output, U X)."""
 
-    def __init__(self, n_param_sets, sizes: Sequence[int], beta, chi, psi, device=None):
+    def __init__(self, n_param_sets, sizes: Sequence[int], beta, chi, psi, device=None, last_width=None):
         super().__init__()
         last = len(sizes) - 2
         self.layers = nn.ModuleList(
             SelfAttentionLayer(
-                n_param_sets, sizes[i], sizes[i + 1], beta, chi, psi if i < last else nn.Identity, device
+                n_param_sets, sizes[i], sizes[i + 1], beta, chi, psi if i < last else nn.Identity, device,
+                width=last_width if i == last else None,
             )
             for i in range(len(sizes) - 1)
         )
@@ -188,6 +192,9 @@ class AttentionGain(Model):
         token_layout: one of ``tokens.LAYOUTS`` ("auto" picks one; see ``tokens.py``).
         position_slice: [start, stop) of the agent's position in its input (flat layout).
         zero_init_gains: initialise the last layer to zero, so that every gain starts at 0.
+        gain_layer_width: features of the last layer's queries, keys and values (its A_W, B_W,
+            C_W); its D_W maps them to the U X gain block. None: U X, so the last attention is as
+            narrow as a gain block (1 feature in the LQR game: a bottleneck, see the yaml).
         relay_teammates: neighbours are what the agent senses plus what the teammates it
             senses within comm_radius sense (``relay.py``; the pursuit_evasion layout's
             decentralised actors); every sensed or relayed entity is a neighbour.
@@ -209,6 +216,7 @@ class AttentionGain(Model):
         zero_init_gains: bool,
         relay_teammates: bool = False,
         learn_scale: bool = True,
+        gain_layer_width: Optional[int] = None,
         **kwargs,
     ):
         super().__init__(**kwargs)
@@ -246,7 +254,8 @@ class AttentionGain(Model):
         sizes = [probe.features.shape[-1], *num_cells]
         activations = dict(beta=beta_class, chi=chi_class, psi=psi_class, device=self.device)
         self.gain_net = AttentionStack(
-            n_param_sets, [*sizes, self.action_features * self.state_dim], **activations
+            n_param_sets, [*sizes, self.action_features * self.state_dim], **activations,
+            last_width=gain_layer_width,
         )
         if zero_init_gains:
             # Start from k^{l,p} = 0, i.e. u = 0: random initial gains of order one can
@@ -481,6 +490,9 @@ class AttentionGainConfig(ModelConfig):
     zero_init_gains: bool = True
     relay_teammates: bool = False
     learn_scale: bool = True
+    # None, not the yaml's value: policy files pickled before the field existed read the class
+    # default, and their last layer is U X wide.
+    gain_layer_width: Optional[int] = None
 
     def __post_init__(self):
         """Checks every field's type and value, as hydra and Python users can set any of them;
@@ -509,6 +521,11 @@ class AttentionGainConfig(ModelConfig):
                     f"AttentionGainConfig.position_slice={self.position_slice!r}: expected "
                     "[start, stop) ints with 0 <= start < stop"
                 )
+        if self.gain_layer_width is not None and not (_is_int(self.gain_layer_width) and self.gain_layer_width > 0):
+            raise ValueError(
+                f"AttentionGainConfig.gain_layer_width={self.gain_layer_width!r}: expected a positive "
+                "int or None (as many features as the gain block, U X)"
+            )
         for field in ("zero_init_gains", "relay_teammates", "learn_scale"):
             if not isinstance(getattr(self, field), bool):
                 raise ValueError(f"AttentionGainConfig.{field}={getattr(self, field)!r}: expected true or false")
