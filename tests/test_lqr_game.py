@@ -261,3 +261,30 @@ def test_quick_experiment_writes_its_three_files(tmp_path):
     assert summary["versions"]["benchmarl"]
     assert (out / "table.csv").read_text().startswith("name,label,kind,game")
     assert (out / "cost_vs_episodes.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("width", ["0", "wide", "2.5"])
+def test_the_experiment_refuses_a_bad_gain_layer_width(width, tmp_path, capsys):
+    from benchmarl_gaingain.experiments import lqr
+
+    with pytest.raises(SystemExit):
+        lqr.main(["--gain-layer-width", width, "--out", str(tmp_path / "out")])
+    assert f"{width!r}: expected a positive int or none" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("width, features", [(None, 1), (8, 8)])
+def test_the_experiment_builds_ours_with_its_gain_layer_width(width, features, tmp_path):
+    """Settings.gain_layer_width sets the features of the actor's last attention layer (None:
+    U X = 1 in this game), whose output stays one 1 x 1 gain per token."""
+    import dataclasses
+
+    from benchmarl_gaingain.experiments import lqr
+
+    settings = dataclasses.replace(lqr.SETTINGS["quick"], gain_layer_width=width)
+    task = lqr.lqr_task("known", reward_scale=settings.reward_scale)
+    experiment = lqr.mappo_experiment(task, settings, 0, str(tmp_path))
+    actor = next(m for m in experiment.policy.modules() if isinstance(m, AttentionGain))
+    last = actor.gain_net.layers[-1]
+    assert last.query_key_value.weight.shape[-1] == 3 * features
+    assert last.output.weight.shape[-2:] == (features, 1)

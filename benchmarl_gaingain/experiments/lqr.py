@@ -182,9 +182,10 @@ class Settings:
     reward_scale: float = 1000.0
     scale_mapping: str = "biased_softplus_0.005_0.00001"  # initial scale 0.005, floor 1e-5
     # Features of ours' last attention layer (AttentionGainConfig.gain_layer_width). None, the
-    # yaml's default, makes it one feature wide here (U X = 1), and ours then stalls far above
-    # its class optimum even with the exact gradient (results/lqr/README.md).
-    gain_layer_width: Optional[int] = 64
+    # yaml's default, makes it one feature wide here (U X = 1): trained through the known model,
+    # ours then stalls 29% above its class optimum, against 5% with 64 features. MAPPO at this
+    # lr diverged with 64 (results/lqr/README.md), so the default stays None for now.
+    gain_layer_width: Optional[int] = None
 
     @property
     def rl_iterations(self) -> int:

@@ -19,7 +19,7 @@ position_slice: null
 # Features of the last layer's queries, keys and values (its A_W, B_W, C_W; D_W maps them to the
 # U x X gain block, as eq:layers allows). null: U x X, the last attention as narrow as a gain
 # block. In the LQR game (U x X = 1) that one feature is a bottleneck: trained through the known
-# model it stalls 27% above the best gain of its class, and 64 features get within 4%
+# model it stalls 29% above the best gain of its class, and 64 features get within 5%
 # (results/lqr/README.md). null keeps the architecture every committed policy was trained with.
 gain_layer_width: null
 # Start every gain block at zero (u = 0) instead of a random gain: a stable closed loop at
