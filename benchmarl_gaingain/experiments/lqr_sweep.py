@@ -39,6 +39,8 @@ VARIANTS: Dict[str, dict] = {
     # ours' last attention layer 64 features wide instead of U X = 1 (lqr.Settings.gain_layer_width)
     "gain_layer_64": dict(gain_layer_width=64),
     "gain_layer_64_lr_1e-3": dict(gain_layer_width=64, lr=1e-3),
+    "gain_layer_64_lr_5e-4": dict(gain_layer_width=64, lr=5e-4),
+    "gain_layer_64_lr_2e-3": dict(gain_layer_width=64, lr=2e-3),
 }
 
 
@@ -84,7 +86,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         gap = lqr.paired_gap(run.evaluation.costs, reference)
         rows.append(dict(
             variant=name, **{k: getattr(settings, k) for k in ("lr", "reward_scale", "scale_mapping", "episodes_per_batch",
-                                                                "epochs", "minibatches")},
+                                                                "epochs", "minibatches", "gain_layer_width")},
             episodes=budget, iterations=settings.rl_iterations,
             final_cost=float(run.evaluation.costs.mean()), gap_to_reference=gap["gap"],
             gap_to_reference_se=gap["standard_error"], best_cost_on_curve=min(run.costs),
