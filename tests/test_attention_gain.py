@@ -396,7 +396,8 @@ def test_gain_layer_width_sets_the_last_attention_and_keeps_the_gain_block():
     narrow = simple_tag_model(comm_radius=0.7)
     wide = simple_tag_model(comm_radius=0.7, gain_layer_width=16, zero_init_gains=True)
     narrow_last, wide_last = narrow.gain_net.layers[-1], wide.gain_net.layers[-1]
-    block = narrow_last.output.weight.shape[-1]
+    block = narrow.action_features * narrow.state_dim
+    assert narrow_last.output.weight.shape[-2:] == (block, block)
     assert narrow_last.query_key_value.weight.shape[-1] == 3 * block
     assert wide_last.query_key_value.weight.shape[-1] == 3 * 16
     assert wide_last.output.weight.shape[-2:] == (16, block)
@@ -405,3 +406,15 @@ def test_gain_layer_width_sets_the_last_attention_and_keeps_the_gain_block():
     ]
     obs = random_observation(wide, batch=(8,))
     assert torch.equal(act(wide, obs), torch.zeros_like(act(wide, obs)))
+
+
+def test_gain_layer_width_none_is_the_width_of_the_gain_block():
+    """None builds the model an explicit U X width builds, draw for draw: the default keeps
+    every committed policy's architecture and initialisation."""
+    torch.manual_seed(3)
+    default = simple_tag_model(comm_radius=0.7)
+    block = default.action_features * default.state_dim
+    torch.manual_seed(3)
+    explicit = simple_tag_model(comm_radius=0.7, gain_layer_width=block)
+    assert default.state_dict().keys() == explicit.state_dict().keys()
+    assert all(torch.equal(default.state_dict()[k], explicit.state_dict()[k]) for k in default.state_dict())

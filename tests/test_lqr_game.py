@@ -288,3 +288,13 @@ def test_the_experiment_builds_ours_with_its_gain_layer_width(width, features, t
     last = actor.gain_net.layers[-1]
     assert last.query_key_value.weight.shape[-1] == 3 * features
     assert last.output.weight.shape[-2:] == (features, 1)
+
+
+@pytest.mark.parametrize("lr", ["0", "-0.001"])
+def test_the_experiment_refuses_a_model_based_lr_that_is_not_positive(lr, tmp_path, capsys):
+    from benchmarl_gaingain.experiments import lqr
+
+    with pytest.raises(SystemExit):
+        lqr.main(["--model-based-lr", lr, "--out", str(tmp_path / "out")])
+    assert f"--model-based-lr {float(lr)}: expected a learning rate > 0" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

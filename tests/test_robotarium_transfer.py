@@ -70,12 +70,14 @@ def random_observations(rng, batch, n_agents, n_obstacles=2, n_others=5):
 
 
 @pytest.mark.parametrize(
-    "share_params, comm_radius",
-    [(True, None), (False, 0.6)],
-    ids=["shared-all-neighbours", "per-agent-radius"],
+    "share_params, comm_radius, gain_layer_width",
+    [(True, None, None), (False, 0.6, None), (True, 0.6, 16)],
+    ids=["shared-all-neighbours", "per-agent-radius", "wide-last-layer"],
 )
-def test_numpy_forward_pass_matches_torch_policy(tmp_path, share_params, comm_radius):
-    experiment = experiment_for(tmp_path, share_params, comm_radius)
+def test_numpy_forward_pass_matches_torch_policy(tmp_path, share_params, comm_radius, gain_layer_width):
+    model = AttentionGainConfig.get_from_yaml()
+    model.comm_radius, model.gain_layer_width = comm_radius, gain_layer_width
+    experiment = experiment_for(tmp_path, share_params, model=model)
     generator = torch.Generator().manual_seed(1)
     rng = np.random.default_rng(0)
     for group, policy in experiment.group_policies.items():

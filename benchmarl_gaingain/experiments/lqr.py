@@ -401,8 +401,7 @@ def mappo_experiment(
     config.create_json = False
     config.checkpoint_at_end = False
     config.save_folder = save_folder
-    model = AttentionGainConfig.get_from_yaml()
-    model.gain_layer_width = settings.gain_layer_width
+    model = dataclasses.replace(AttentionGainConfig.get_from_yaml(), gain_layer_width=settings.gain_layer_width)  # checked
     algorithm = MappoConfig.get_from_yaml()
     algorithm.use_tanh_normal = False
     algorithm.scale_mapping = settings.scale_mapping
@@ -606,12 +605,14 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--episode-budget", type=int_at_least(1), help="training episodes per method, instead of the scale's")
     parser.add_argument("--lr-final-fraction", type=float, help="ours: MAPPO's last learning rate over its first (linear decay; default 1, constant)")
     parser.add_argument("--gain-layer-width", type=gain_layer_width, default=argparse.SUPPRESS,
-                        help=f"ours: features of the last attention layer, or none (U X = 1); default {SETTINGS['full'].gain_layer_width}")
+                        help="ours: features of the last attention layer, or none (U X = 1, the default)")
     parser.add_argument("--model-based-lr", type=float, help=f"backprop and reinforce: Adam's learning rate; default {SETTINGS['full'].model_based_lr}")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     if args.lr_final_fraction is not None and not 0.0 < args.lr_final_fraction <= 1.0:
         parser.error(f"--lr-final-fraction {args.lr_final_fraction}: expected a fraction in (0, 1]")
+    if args.model_based_lr is not None and not args.model_based_lr > 0:
+        parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
     out = args.out or default_out(args.quick)
     try:
         claim_output_dir(out, args.overwrite, OUTPUT_FILES)
@@ -630,8 +631,6 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     if "gain_layer_width" in vars(args):
         settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)
     if args.model_based_lr is not None:
-        if not args.model_based_lr > 0:
-            parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
         settings = dataclasses.replace(settings, model_based_lr=args.model_based_lr)
 
     games = {"known": "known", "proximity": args.proximity_game}

@@ -36,10 +36,9 @@ VARIANTS: Dict[str, dict] = {
     "lr_1e-3_batch_50": dict(lr=1e-3, episodes_per_batch=50),
     "batch_50": dict(episodes_per_batch=50),
     "scale_0.001": dict(scale_mapping="biased_softplus_0.001_0.00001"),
-    # ours' last attention layer 64 features wide instead of U X = 1 (lqr.Settings.gain_layer_width)
-    "gain_layer_64": dict(gain_layer_width=64),
+    # ours' last attention layer 64 features wide instead of U X = 1 (lqr.Settings.gain_layer_width;
+    # at lr 5e-3 it diverged: results/lqr/ours_known_wide)
     "gain_layer_64_lr_1e-3": dict(gain_layer_width=64, lr=1e-3),
-    "gain_layer_64_lr_5e-4": dict(gain_layer_width=64, lr=5e-4),
     "gain_layer_64_lr_2e-3": dict(gain_layer_width=64, lr=2e-3),
 }
 

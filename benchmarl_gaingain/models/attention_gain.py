@@ -82,12 +82,12 @@ class SelfAttentionLayer(nn.Module):
         return self.transform(self.attend(self.project(x), neighbours))
 
     def project(self, x: Tensor) -> Tensor:
-        """beta(Q), beta(K), beta(V) side by side, token by token: [..., 3 * out]."""
+        """beta(Q), beta(K), beta(V) side by side, token by token: [..., 3 * width]."""
         return self.beta(self.query_key_value(x))
 
     def attend(self, projected: Tensor, neighbours: Tensor) -> Tensor:
         """softmax(Q K^T / sqrt(d)) V per agent over its tokens [..., n_tokens, 3 * out], a
-        non-neighbour key masked out (logit -inf, weight exactly 0). The 1/sqrt(d) logit scale
+        non-neighbour key masked out (logit -inf, weight exactly 0). The 1/sqrt(width) logit scale
         keeps tanh-bounded logits from saturating the softmax. Written as two batched products
         and a softmax: with 8 tokens per agent this is 15-20% faster on CPU, forward and
         backward, than torch's fused scaled_dot_product_attention, whose kernel is made for
@@ -490,8 +490,8 @@ class AttentionGainConfig(ModelConfig):
     zero_init_gains: bool = True
     relay_teammates: bool = False
     learn_scale: bool = True
-    # None, not the yaml's value: policy files pickled before the field existed read the class
-    # default, and their last layer is U X wide.
+    # Policy files pickled before the field existed read this class default: keep it None (their
+    # last layer is U X wide).
     gain_layer_width: Optional[int] = None
 
     def __post_init__(self):
