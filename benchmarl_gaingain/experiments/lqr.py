@@ -183,8 +183,9 @@ class Settings:
     scale_mapping: str = "biased_softplus_0.005_0.00001"  # initial scale 0.005, floor 1e-5
     # Features of ours' last attention layer (AttentionGainConfig.gain_layer_width). None, the
     # yaml's default, makes it one feature wide here (U X = 1): trained through the known model,
-    # ours then stalls 29% above its class optimum, against 5% with 64 features. MAPPO at this
-    # lr diverged with 64 (results/lqr/README.md), so the default stays None for now.
+    # ours then stalls 29% above its class optimum, against 5% with 64 features. Under MAPPO, 64
+    # diverged at this lr and did worse at 1e-3 (+23% against +18% at 8000 episodes;
+    # results/lqr/README.md), so the default stays None.
     gain_layer_width: Optional[int] = None
 
     @property
