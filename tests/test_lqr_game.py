@@ -263,16 +263,6 @@ def test_quick_experiment_writes_its_three_files(tmp_path):
     assert (out / "cost_vs_episodes.png").stat().st_size > 0
 
 
-@pytest.mark.parametrize("width", ["0", "wide", "2.5"])
-def test_the_experiment_refuses_a_bad_gain_layer_width(width, tmp_path, capsys):
-    from benchmarl_gaingain.experiments import lqr
-
-    with pytest.raises(SystemExit):
-        lqr.main(["--gain-layer-width", width, "--out", str(tmp_path / "out")])
-    assert f"{width!r}: expected a positive int or none" in capsys.readouterr().err
-    assert not (tmp_path / "out").exists()
-
-
 @pytest.mark.parametrize("width, features", [(None, 1), (8, 8)])
 def test_the_experiment_builds_ours_with_its_gain_layer_width(width, features, tmp_path):
     """Settings.gain_layer_width sets the features of the actor's last attention layer (None:
@@ -290,11 +280,22 @@ def test_the_experiment_builds_ours_with_its_gain_layer_width(width, features, t
     assert last.output.weight.shape[-2:] == (features, 1)
 
 
-@pytest.mark.parametrize("lr", ["0", "-0.001"])
-def test_the_experiment_refuses_a_model_based_lr_that_is_not_positive(lr, tmp_path, capsys):
+@pytest.mark.parametrize(
+    "flag, value, message",
+    [
+        ("--gain-layer-width", "0", "'0': expected a positive int or none"),
+        ("--gain-layer-width", "wide", "'wide': expected a positive int or none"),
+        ("--gain-layer-width", "2.5", "'2.5': expected a positive int or none"),
+        ("--model-based-lr", "0", "--model-based-lr 0.0: expected a learning rate > 0"),
+        ("--model-based-lr", "-0.001", "--model-based-lr -0.001: expected a learning rate > 0"),
+        ("--lr-final-fraction", "0", "--lr-final-fraction 0.0: expected a fraction in (0, 1]"),
+        ("--lr-final-fraction", "1.5", "--lr-final-fraction 1.5: expected a fraction in (0, 1]"),
+    ],
+)
+def test_the_experiment_refuses_a_bad_value_by_name_before_claiming_its_folder(flag, value, message, tmp_path, capsys):
     from benchmarl_gaingain.experiments import lqr
 
     with pytest.raises(SystemExit):
-        lqr.main(["--model-based-lr", lr, "--out", str(tmp_path / "out")])
-    assert f"--model-based-lr {float(lr)}: expected a learning rate > 0" in capsys.readouterr().err
+        lqr.main([flag, value, "--out", str(tmp_path / "out")])
+    assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()

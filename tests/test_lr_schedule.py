@@ -55,12 +55,3 @@ def test_bad_arguments_name_the_value(iterations, final_fraction, message):
     with pytest.raises(ValueError, match=message):
         LinearLrDecay(iterations, final_fraction)
 
-
-@pytest.mark.parametrize("fraction", ["0", "1.5"])
-def test_the_lqr_experiment_refuses_a_final_fraction_outside_0_1(fraction, tmp_path, capsys):
-    from benchmarl_gaingain.experiments import lqr
-
-    with pytest.raises(SystemExit):
-        lqr.main(["--lr-final-fraction", fraction, "--out", str(tmp_path / "out")])
-    assert f"--lr-final-fraction {float(fraction)}: expected a fraction in (0, 1]" in capsys.readouterr().err
-    assert not (tmp_path / "out").exists()
