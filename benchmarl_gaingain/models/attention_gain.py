@@ -86,7 +86,7 @@ class SelfAttentionLayer(nn.Module):
         return self.beta(self.query_key_value(x))
 
     def attend(self, projected: Tensor, neighbours: Tensor) -> Tensor:
-        """softmax(Q K^T / sqrt(d)) V per agent over its tokens [..., n_tokens, 3 * out], a
+        """softmax(Q K^T / sqrt(d)) V per agent over its tokens [..., n_tokens, 3 * width], a
         non-neighbour key masked out (logit -inf, weight exactly 0). The 1/sqrt(width) logit scale
         keeps tanh-bounded logits from saturating the softmax. Written as two batched products
         and a softmax: with 8 tokens per agent this is 15-20% faster on CPU, forward and
