@@ -47,3 +47,12 @@ def test_torch_func_and_tracing():
     assert (per_row - (1 - torch.tanh(x) ** 2)).abs().max() <= 1e-6
     traced = torch.jit.trace(Tanh(), x)
     assert torch.equal(traced(x), Tanh()(x))
+
+
+def test_in_place_passes_leave_the_input_alone(inputs):
+    # the unrecorded and custom-backward passes compute in place on a tensor of their own
+    x = inputs.clone().requires_grad_()
+    Tanh()(x).sum().backward()
+    with torch.no_grad():
+        Tanh()(x)
+    assert torch.equal(x.detach(), inputs)

@@ -32,8 +32,16 @@ def traced_or_transformed(x: Tensor) -> bool:
 
 
 def logistic_tanh(x: Tensor) -> Tensor:
-    """tanh(x) as 2 sigmoid(2x) - 1."""
+    """tanh(x) as 2 sigmoid(2x) - 1, in ops that autograd, tracers and torch.func can follow."""
     return torch.sigmoid(2 * x) * 2 - 1
+
+
+def _logistic_tanh_unrecorded(x: Tensor) -> Tensor:
+    """The same numbers as ``logistic_tanh``, bit for bit, computed in place on one fresh tensor
+    (one allocation instead of four: 1.1-1.6x faster on the attention layers' activations,
+    results/bench/README.md). Only where no graph records the ops: autograd would need the
+    sigmoid's output that the in-place ops overwrite."""
+    return torch.mul(x, 2).sigmoid_().mul_(2).sub_(1)
 
 
 class _LogisticTanhFunction(torch.autograd.Function):
@@ -41,7 +49,7 @@ class _LogisticTanhFunction(torch.autograd.Function):
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
-        return logistic_tanh(x)
+        return _logistic_tanh_unrecorded(x)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
@@ -57,8 +65,10 @@ class Tanh(nn.Tanh):
     """torch.nn.Tanh computed as 2 sigmoid(2x) - 1 (module docstring)."""
 
     def forward(self, x: Tensor) -> Tensor:
-        # The custom backward only where autograd records a plain tensor; traced graphs and
-        # torch.func transforms get the same numbers from ops they know.
-        if x.requires_grad and torch.is_grad_enabled() and not traced_or_transformed(x):
+        # Traced graphs and torch.func transforms get the same numbers from ops they know; the
+        # custom backward where autograd records a plain tensor; in place where nothing records.
+        if traced_or_transformed(x):
+            return logistic_tanh(x)
+        if x.requires_grad and torch.is_grad_enabled():
             return _LogisticTanhFunction.apply(x)
-        return logistic_tanh(x)
+        return _logistic_tanh_unrecorded(x)
