@@ -7,7 +7,9 @@ import error propagates: a half-registered plugin would surface later as a confu
 
 `register` also sets glibc's malloc to keep freed memory (``allocator.py``): every BenchMARL
 run in an environment with this plugin, whatever its model or task, then trains without paging
-its activations in anew at every step, so runs compared with each other train alike.
+its activations in anew at every step, so runs compared with each other train alike. It adds
+the bounded exploration scale ``bounded_sigmoid_1.0_2.0`` to tensordict's mappings
+(``scale_mappings.py``), for ``algorithm.scale_mapping``.
 """
 
 from benchmarl.environments import task_config_registry
@@ -16,6 +18,7 @@ from benchmarl.models import model_config_registry
 from benchmarl_gaingain.allocator import keep_freed_memory
 from benchmarl_gaingain.models.attention_gain import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
+from benchmarl_gaingain.scale_mappings import register_scale_mappings
 from benchmarl_gaingain.tasks.perimeter_defence import TASKS as PERIMETER_TASKS
 from benchmarl_gaingain.tasks.registry import TASKS as STRUCTURED_TASKS
 from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Task
@@ -32,6 +35,7 @@ TASKS = {
 
 def register() -> None:
     keep_freed_memory()
+    register_scale_mappings()
     for registry, entries in ((model_config_registry, MODEL_CONFIGS), (task_config_registry, TASKS)):
         for name, entry in entries.items():
             registered = registry.setdefault(name, entry)
