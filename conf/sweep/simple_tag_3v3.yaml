@@ -9,6 +9,11 @@
 # The paper trains 3e6 frames per run (the default here); pass experiment.max_n_frames=... for
 # a smaller budget, and experiment.restore_file=<checkpoint> to resume a run.
 #
+# One run of the sweep with MAPPO-only settings (the equal-budget runs bound the exploration
+# scale with algorithm.scale_mapping=bounded_sigmoid_1.0_2.0, a field MADDPG does not have, so it
+# cannot go in this file): hydra.mode=RUN algorithm=mappo model=<model> algorithm.scale_mapping=...
+# hydra.run.dir=<folder> (results/simple_tag/equal_budget/README.md).
+#
 # Deviation from BenchMARL's defaults: each 6000-frame batch is collected as 60 environments x
 # 100 steps instead of 10 x 600. An episode lasts 100 steps, so both are 60 whole episodes of the
 # same policy (the same data distribution) and only the number of VMAS calls drops, 6x
