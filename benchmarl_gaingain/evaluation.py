@@ -20,7 +20,8 @@ Per game (:data:`GAMES`) a role maps to its group and has a per-episode metric w
 ``episode_metrics`` gives the perimeter game's per-episode breaches, interceptions, detections
 and team returns for evaluations that report them (``experiments/perimeter.py``).
 ``load_policy_folder`` loads a folder of ``<architecture>/<group>.pt`` files, checking each
-file against its place.
+file against its place. ``exploration_scales`` reads a stochastic policy's exploration scale
+over a game.
 """
 
 from __future__ import annotations
@@ -198,6 +199,16 @@ def rollout_steps(players: Sequence[LoadedPolicy], episodes: int, seed: int) -> 
         played = env.rollout(max_steps=task.max_steps(env), policy=policy, break_when_any_done=False)
     env.close()
     return played
+
+
+def exploration_scales(player: LoadedPolicy, others: Sequence[LoadedPolicy], episodes: int, seed: int) -> Optional[torch.Tensor]:
+    """The scale of ``player``'s action distribution (BenchMARL's (group, "scale"), after its
+    ``scale_mapping``) at every agent, action dimension and step of a game against ``others``
+    played deterministically, as the tests play it; flat. None for a policy with no such scale
+    (MADDPG's deterministic actors, whose exploration noise is not part of the policy)."""
+    played = rollout_steps([player, *others], episodes, seed)
+    key = (player.group, "scale")
+    return played.get(key).flatten() if key in played.keys(True, True) else None
 
 
 def play(pursuer: LoadedPolicy, evader: LoadedPolicy, episodes: int, seed: int) -> torch.Tensor:

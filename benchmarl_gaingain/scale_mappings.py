@@ -1,10 +1,11 @@
 """A bounded exploration scale for BenchMARL's stochastic actors (``algorithm.scale_mapping``).
 
 BenchMARL's MAPPO maps an actor's scale output through ``biased_softplus_1.0``: 1.0 at an output
-of 0, with no upper bound. In self-play the scale can then grow without limit: the committed
-3v3 MAPPO GNN evaders reached a median scale of 66 (issue 20), where TanhNormal's actions are
-random +-1 and the deterministic action the tests play no longer says what the trained policy
-does. ``bounded_sigmoid_1.0_2.0`` is the same 1.0 at an output of 0 (so every actor starts as
+of 0, with no upper bound. In self-play the scale can then grow without limit: the 3v3 MAPPO
+GNN evaders committed when issue 20 was filed had a median scale of 66, and the committed
+450k-frame MLP evaders reach 12.6 at their 95th percentile (median 0.70; `eval/paired_test.py
+--against-sampled` reports it), where TanhNormal's actions are random +-1 and the deterministic
+action the tests play no longer says what the trained policy does. ``bounded_sigmoid_1.0_2.0`` is the same 1.0 at an output of 0 (so every actor starts as
 with BenchMARL's default), with the default's lower bound 0.01 and an upper bound of 2.0:
 
     scale(x) = 0.01 + (2.0 - 0.01) * sigmoid(x + shift),   shift such that scale(0) = 1.0

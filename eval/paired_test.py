@@ -33,7 +33,9 @@ an untrained attention_gain with zero_init_gains stands still) and trained_vs_ra
 paired_tests.csv, with the same columns, each with a heatmap (trained_vs_<baseline>.png).
 --against-sampled plays the deterministic action (what every test here plays) against the same
 policy sampling its actions from its distribution, as in training (trained_vs_sampled.csv): a
-policy whose exploration scale grew large can be much worse deterministic than sampled. With
+policy whose exploration scale grew large can be much worse deterministic than sampled; its
+columns candidate_scale_median and candidate_scale_p95 give the scale of the trained policy's
+distribution over the deterministic game (NaN for MADDPG, whose noise is not in the policy). With
 --reference-opponents all, each trained policy meets its reference player facing every
 architecture's trained opponents and random ones, one row per opponent: teams trained together
 can be fitted to each other, so a policy that loses to random actions against its own opponent
@@ -57,7 +59,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from benchmarl_gaingain.evaluation import compare_role, compare_to_reference, game_of, game_roles, load_policy_folder, RANDOM_OPPONENTS_SEED_OFFSET  # noqa: E402
+from benchmarl_gaingain.evaluation import compare_role, compare_to_reference, exploration_scales, game_of, game_roles, load_policy_folder, RANDOM_OPPONENTS_SEED_OFFSET  # noqa: E402
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, json_safe, OutputExistsError, write_json  # noqa: E402
 from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, random_teams, sampled_like, untrained_like  # noqa: E402
 from benchmarl_gaingain.stats import TIE_RULES  # noqa: E402
@@ -230,11 +232,27 @@ def run_against_baseline(
     rows = []
     for architecture, role, trained, teams in tqdm(plan, desc=f"trained vs {baseline} {folder}"):
         comparison = compare_to_reference(trained, build, teams, role, episodes, seed)
-        rows.append({**comparison.to_row(), "challenged": label(architecture), "trained_frames": trained.frames})
+        row = {**comparison.to_row(), "challenged": label(architecture), "trained_frames": trained.frames}
+        if baseline == "sampled":
+            row.update(scale_summary(trained, teams, episodes, seed))
+        rows.append(row)
     table = pd.DataFrame(rows)
     write_table(table, out / f"trained_vs_{baseline}.csv")
     plot_reference(table, out / f"trained_vs_{baseline}.png", title=f"{folder.name}: trained vs {baseline} ({episodes} paired episodes)")
     return table
+
+
+def scale_summary(trained: LoadedPolicy, teams: list, episodes: int, seed: int) -> dict:
+    """The exploration scale the trained policy's distribution has over the deterministic game
+    (the candidate's side of the sampled comparison, same seed): its median and 95th
+    percentile, NaN for a policy without one (MADDPG)."""
+    scales = exploration_scales(trained, teams, episodes, seed)
+    if scales is None:
+        return {"candidate_scale_median": float("nan"), "candidate_scale_p95": float("nan")}
+    return {
+        "candidate_scale_median": scales.median().item(),
+        "candidate_scale_p95": scales.double().quantile(0.95).item(),
+    }
 
 
 def run_against_untrained(

@@ -76,6 +76,17 @@ def test_trained_policies_against_untrained_copies(policy_folder, tmp_path):
     assert (tmp_path / "trained_vs_untrained.csv").exists()
 
 
+def test_trained_policies_against_their_sampled_selves_report_their_scale(policy_folder, tmp_path):
+    paired_test = load_script()
+    table = paired_test.run_against_baseline(policy_folder, episodes=4, seed=0, out=tmp_path, baseline="sampled")
+    assert len(table) == 6 and all(name.startswith("sampled ") for name in table["challenged"])
+    # MAPPO policies have a scale; BenchMARL's biased_softplus_1.0 keeps it above its 0.01 floor
+    assert (table["candidate_scale_median"] > 0.01).all()
+    assert (table["candidate_scale_p95"] >= table["candidate_scale_median"]).all()
+    saved = pd.read_csv(tmp_path / "trained_vs_sampled.csv")
+    assert saved["candidate_scale_median"].tolist() == pytest.approx(table["candidate_scale_median"].tolist())
+
+
 def test_random_reference_from_the_command_line(policy_folder, tmp_path, monkeypatch):
     paired_test = load_script()
     monkeypatch.setattr(

@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from benchmarl_gaingain.evaluation import compare_role, play_role
+from benchmarl_gaingain.evaluation import compare_role, exploration_scales, play_role, rollout_steps
 from benchmarl_gaingain.policy_io import load_group_policy, sampled_like
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
@@ -63,3 +63,17 @@ def test_a_maddpg_actor_samples_with_its_exploration_noise(tmp_path):
     observation = TensorDict({"pursuer": maddpg.experiment.observation_spec["pursuer"].rand((32,))}, batch_size=[32])
     noisy = deterministic_actions(sampled_like(maddpg, seed=0), observation)
     assert not torch.allclose(noisy, deterministic_actions(maddpg, observation))
+
+
+def test_exploration_scales_are_the_policys_own_over_the_deterministic_game(gnn, tmp_path):
+    evader, pursuer = gnn["evader"], gnn["pursuer"]
+    scales = exploration_scales(evader, [pursuer], episodes=4, seed=3)
+    assert scales.numel() == 4 * 100 * 3 * 2 and (scales > 0).all()  # episodes x steps x agents x actions
+    # the evaders' distribution at the observations of that very game, recomputed
+    played = rollout_steps([pursuer, evader], episodes=4, seed=3)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        again = evader.policy(played.select("evader").clone())["evader", "scale"]
+    assert torch.allclose(scales, again.flatten())
+    assert not torch.equal(scales, exploration_scales(pursuer, [evader], episodes=4, seed=3))
+    maddpg = load("maddpg", "mlp", tmp_path)
+    assert exploration_scales(maddpg["pursuer"], [maddpg["evader"]], episodes=2, seed=0) is None
