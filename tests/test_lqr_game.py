@@ -280,6 +280,24 @@ def test_the_experiment_builds_ours_with_its_gain_layer_width(width, features, t
     assert last.output.weight.shape[-2:] == (features, 1)
 
 
+@pytest.mark.parametrize("learn_scale", [True, False])
+def test_ours_records_its_exploration_scale_and_can_hold_it_fixed(learn_scale):
+    """Settings.learn_scale=False keeps the scale at scale_mapping's value at 0 (0.005 here) in
+    every batch; learned, it starts there and moves."""
+    import dataclasses
+
+    from benchmarl_gaingain.experiments import lqr
+
+    settings = dataclasses.replace(lqr.SETTINGS["quick"], learn_scale=learn_scale, episode_budget=75)
+    task = lqr.lqr_task("known", reward_scale=settings.reward_scale)
+    scales = lqr.run_attention_gain(task, settings, seed=0).details["mean_exploration_scale"]
+    assert len(scales) == settings.rl_iterations == 3
+    if learn_scale:
+        assert all(0.001 < s < 0.025 for s in scales) and len(set(scales)) == 3
+    else:
+        assert scales == pytest.approx([0.005] * 3, rel=1e-6)
+
+
 @pytest.mark.parametrize(
     "flag, value, message",
     [

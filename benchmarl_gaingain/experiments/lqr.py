@@ -187,6 +187,11 @@ class Settings:
     # diverged at this lr and did worse at 1e-3 (+23% against +18% at 8000 episodes;
     # results/lqr/README.md), so the default stays None.
     gain_layer_width: Optional[int] = None
+    # Ours learns its exploration scale (eq:stochastic_regulator), or keeps scale_mapping's value
+    # at 0 throughout (AttentionGainConfig.learn_scale=False). PPO's clipped ratio bounds how far
+    # the mean moves per update relative to the scale, so a scale that shrinks may stall it; the
+    # curve records the mean scale of every batch (details["mean_exploration_scale"]).
+    learn_scale: bool = True
 
     @property
     def rl_iterations(self) -> int:
@@ -309,6 +314,18 @@ class GameCostCurve(Callback):
             self.record(done)
 
 
+class ExplorationScaleTrace(Callback):
+    """The mean exploration scale of each collected batch, over every agent and step."""
+
+    def __init__(self):
+        super().__init__()
+        self.means: List[float] = []
+
+    def on_batch_collected(self, batch: TensorDictBase):
+        scales = [batch.get((group, "scale")) for group in self.experiment.group_map]
+        self.means.append(float(torch.cat([s.flatten() for s in scales]).mean()))
+
+
 def reference_runs(known: GainGainClass, proximity: Optional[GainGainClass], settings: Settings) -> Dict[str, dict]:
     """The reference lines of the known game, and of the proximity game unless it is None, each
     scored on the evaluation episodes."""
@@ -402,7 +419,9 @@ def mappo_experiment(
     config.create_json = False
     config.checkpoint_at_end = False
     config.save_folder = save_folder
-    model = dataclasses.replace(AttentionGainConfig.get_from_yaml(), gain_layer_width=settings.gain_layer_width)  # checked
+    model = dataclasses.replace(  # checked by the config
+        AttentionGainConfig.get_from_yaml(), gain_layer_width=settings.gain_layer_width, learn_scale=settings.learn_scale
+    )
     algorithm = MappoConfig.get_from_yaml()
     algorithm.use_tanh_normal = False
     algorithm.scale_mapping = settings.scale_mapping
@@ -420,7 +439,8 @@ def mappo_experiment(
 
 def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> MethodRun:
     curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, task.config["max_steps"])
-    callbacks = [curve]
+    scales = ExplorationScaleTrace()
+    callbacks = [curve, scales]
     if settings.lr_final_fraction != 1.0:
         callbacks.append(LinearLrDecay(settings.rl_iterations, settings.lr_final_fraction))
     with tempfile.TemporaryDirectory() as save_folder:  # BenchMARL's run folder holds nothing we keep
@@ -430,7 +450,10 @@ def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> Me
         costs=[float(e.costs.mean()) for e in curve.evaluations],
         episodes_per_iteration=settings.episodes_per_batch,
         evaluation=curve.evaluations[-1],
-        details=dict(curve_cost="mean over the evaluation episodes", iterations=settings.rl_iterations),
+        details=dict(
+            curve_cost="mean over the evaluation episodes", iterations=settings.rl_iterations,
+            mean_exploration_scale=scales.means,
+        ),
     )
 
 

@@ -40,6 +40,8 @@ VARIANTS: Dict[str, dict] = {
     # at lr 5e-3 it diverged: results/lqr/ours_known_wide)
     "gain_layer_64_lr_1e-3": dict(gain_layer_width=64, lr=1e-3),
     "gain_layer_64_lr_2e-3": dict(gain_layer_width=64, lr=2e-3),
+    # the exploration scale held at its initial 0.005: does a shrinking scale stall PPO's steps?
+    "fixed_scale": dict(learn_scale=False),
 }
 
 
@@ -85,14 +87,17 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         gap = lqr.paired_gap(run.evaluation.costs, reference)
         rows.append(dict(
             variant=name, **{k: getattr(settings, k) for k in ("lr", "reward_scale", "scale_mapping", "episodes_per_batch",
-                                                                "epochs", "minibatches", "gain_layer_width")},
+                                                                "epochs", "minibatches", "gain_layer_width",
+                                                                "learn_scale")},
             episodes=budget, iterations=settings.rl_iterations,
             final_cost=float(run.evaluation.costs.mean()), gap_to_reference=gap["gap"],
             gap_to_reference_se=gap["standard_error"], best_cost_on_curve=min(run.costs),
             edge_density=run.evaluation.edge_density,
+            final_exploration_scale=run.details["mean_exploration_scale"][-1],
             seconds_per_iteration=wall / settings.rl_iterations,
         ))
-        curves[name] = dict(iterations=run.iterations, costs=run.costs)
+        curves[name] = dict(iterations=run.iterations, costs=run.costs,
+                            mean_exploration_scale=run.details["mean_exploration_scale"])
         # after every variant: a stopped sweep keeps what it did
         lqr.write_csv(out / f"{stem}.csv", rows)
         write_json(out / f"{stem}.json", dict(
