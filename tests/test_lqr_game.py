@@ -290,8 +290,12 @@ def test_ours_records_its_exploration_scale_and_can_hold_it_fixed(learn_scale):
 
     settings = dataclasses.replace(lqr.SETTINGS["quick"], learn_scale=learn_scale, episode_budget=75)
     task = lqr.lqr_task("known", reward_scale=settings.reward_scale)
-    scales = lqr.run_attention_gain(task, settings, seed=0).details["mean_exploration_scale"]
+    details = lqr.run_attention_gain(task, settings, seed=0).details
+    scales = details["mean_exploration_scale"]
     assert len(scales) == settings.rl_iterations == 3
+    # the critic's explained variance (at most 1) and the clipped fraction of every iteration
+    assert len(details["explained_variance"]) == 3 and all(v <= 1.0 for v in details["explained_variance"])
+    assert len(details["clip_fraction"]) == 3 and all(0.0 <= f <= 1.0 for f in details["clip_fraction"])
     if learn_scale:
         assert all(0.001 < s < 0.025 for s in scales) and len(set(scales)) == 3
     else:

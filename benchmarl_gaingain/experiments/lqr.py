@@ -190,7 +190,7 @@ class Settings:
     # Ours learns its exploration scale (eq:stochastic_regulator), or keeps scale_mapping's value
     # at 0 throughout (AttentionGainConfig.learn_scale=False). PPO's clipped ratio bounds how far
     # the mean moves per update relative to the scale, so a scale that shrinks may stall it; the
-    # curve records the mean scale of every batch (details["mean_exploration_scale"]).
+    # run records the mean scale of every batch (TrainingTrace: details["mean_exploration_scale"]).
     learn_scale: bool = True
 
     @property
@@ -314,16 +314,28 @@ class GameCostCurve(Callback):
             self.record(done)
 
 
-class ExplorationScaleTrace(Callback):
-    """The mean exploration scale of each collected batch, over every agent and step."""
+class TrainingTrace(Callback):
+    """Per iteration (the LQR game has one group), what says why MAPPO descends or stalls: the
+    mean exploration scale of the collected batch (over every agent and step), and over the
+    iteration's minibatch steps the
+    mean of the critic's explained variance of the value targets (torchrl's ClipPPOLoss; near 0
+    when the critic predicts nothing, so the advantages are the raw returns' noise) and of the
+    fraction of samples whose probability ratio the clip cut (near 0 when the steps are small
+    against the scale, high when PPO's clip is what bounds them)."""
+
+    SERIES = ("mean_exploration_scale", "explained_variance", "clip_fraction")
 
     def __init__(self):
         super().__init__()
-        self.means: List[float] = []
+        self.series: Dict[str, List[float]] = {name: [] for name in self.SERIES}
 
     def on_batch_collected(self, batch: TensorDictBase):
         scales = [batch.get((group, "scale")) for group in self.experiment.group_map]
-        self.means.append(float(torch.cat([s.flatten() for s in scales]).mean()))
+        self.series["mean_exploration_scale"].append(float(torch.cat([s.flatten() for s in scales]).mean()))
+
+    def on_train_end(self, training_td: TensorDictBase, group: str):
+        for key in ("explained_variance", "clip_fraction"):
+            self.series[key].append(float(training_td.get(key).mean()))
 
 
 def reference_runs(known: GainGainClass, proximity: Optional[GainGainClass], settings: Settings) -> Dict[str, dict]:
@@ -439,8 +451,8 @@ def mappo_experiment(
 
 def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> MethodRun:
     curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, task.config["max_steps"])
-    scales = ExplorationScaleTrace()
-    callbacks = [curve, scales]
+    trace = TrainingTrace()
+    callbacks = [curve, trace]
     if settings.lr_final_fraction != 1.0:
         callbacks.append(LinearLrDecay(settings.rl_iterations, settings.lr_final_fraction))
     with tempfile.TemporaryDirectory() as save_folder:  # BenchMARL's run folder holds nothing we keep
@@ -452,7 +464,7 @@ def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> Me
         evaluation=curve.evaluations[-1],
         details=dict(
             curve_cost="mean over the evaluation episodes", iterations=settings.rl_iterations,
-            mean_exploration_scale=scales.means,
+            **trace.series,
         ),
     )
 

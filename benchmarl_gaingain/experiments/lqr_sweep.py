@@ -94,10 +94,12 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
             gap_to_reference_se=gap["standard_error"], best_cost_on_curve=min(run.costs),
             edge_density=run.evaluation.edge_density,
             final_exploration_scale=run.details["mean_exploration_scale"][-1],
+            final_explained_variance=run.details["explained_variance"][-1],
+            final_clip_fraction=run.details["clip_fraction"][-1],
             seconds_per_iteration=wall / settings.rl_iterations,
         ))
         curves[name] = dict(iterations=run.iterations, costs=run.costs,
-                            mean_exploration_scale=run.details["mean_exploration_scale"])
+                            **{key: run.details[key] for key in lqr.TrainingTrace.SERIES})
         # after every variant: a stopped sweep keeps what it did
         lqr.write_csv(out / f"{stem}.csv", rows)
         write_json(out / f"{stem}.json", dict(
