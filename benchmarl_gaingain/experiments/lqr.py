@@ -317,11 +317,11 @@ class GameCostCurve(Callback):
 class TrainingTrace(Callback):
     """Per iteration (the LQR game has one group), what says why MAPPO descends or stalls: the
     mean exploration scale of the collected batch (over every agent and step), and over the
-    iteration's minibatch steps the
-    mean of the critic's explained variance of the value targets (torchrl's ClipPPOLoss; near 0
-    when the critic predicts nothing, so the advantages are the raw returns' noise) and of the
-    fraction of samples whose probability ratio the clip cut (near 0 when the steps are small
-    against the scale, high when PPO's clip is what bounds them)."""
+    iteration's minibatch steps the mean of the critic's explained variance of the value
+    targets (torchrl's ClipPPOLoss; near 0 when the critic predicts nothing, so the advantages
+    are the raw returns' noise) and of the fraction of samples whose probability ratio the clip
+    cut (near 0 when the steps are small against the scale, high when PPO's clip is what bounds
+    them)."""
 
     SERIES = ("mean_exploration_scale", "explained_variance", "clip_fraction")
 
