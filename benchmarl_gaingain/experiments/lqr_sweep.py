@@ -42,6 +42,10 @@ VARIANTS: Dict[str, dict] = {
     "gain_layer_64_lr_2e-3": dict(gain_layer_width=64, lr=2e-3),
     # the exploration scale held at its initial 0.005: does a shrinking scale stall PPO's steps?
     "fixed_scale": dict(learn_scale=False),
+    # each batch reused for more epochs: with 25 episodes per batch the critic explains 0.8-0.99
+    # of the value targets and PPO clips 2-7% of the samples, so the policy moves little per batch
+    "epochs_10": dict(epochs=10),
+    "epochs_20": dict(epochs=20),
 }
 
 
