@@ -15,9 +15,12 @@ drift there and never come back. Select it for any MAPPO (or IPPO) run, every ar
 
     python -m benchmarl.run algorithm=mappo algorithm.scale_mapping=bounded_sigmoid_1.0_2.0 ...
 
-The name is added to tensordict's mappings when this package registers itself with BenchMARL
-(on import and by the hydra plugin), so policy files and checkpoints trained with it reload
-wherever the package is installed.
+The name is added to tensordict's mappings when this package registers itself with BenchMARL:
+on import (``policy_io``, ``export_policies`` and ``eval/`` import it) and by the hydra plugin,
+which hydra loads for ``python -m benchmarl.run`` and for BenchMARL's hydra reloads
+(``benchmarl.hydra_config.reload_experiment_from_file``). A process that reloads a run without
+hydra and without importing this package (``Experiment.reload_from_file`` on a run of BenchMARL's
+own task and model) does not know the name: import ``benchmarl_gaingain`` first.
 """
 
 from __future__ import annotations
@@ -41,23 +44,29 @@ class BoundedScale(nn.Module):
                 f"BoundedScale needs 0 < min_val < value_at_zero < max_val; got min_val={min_val}, "
                 f"value_at_zero={value_at_zero}, max_val={max_val}"
             )
-        self.min_val, self.max_val = min_val, max_val
+        self.value_at_zero, self.min_val, self.max_val = value_at_zero, min_val, max_val
         fraction = (value_at_zero - min_val) / (max_val - min_val)
         self.shift = math.log(fraction / (1 - fraction))
+
+    @property
+    def name(self) -> str:
+        """Its scale_mapping name (the default lower bound is not in it)."""
+        return f"bounded_sigmoid_{self.value_at_zero}_{self.max_val}"
 
     def forward(self, x: Tensor) -> Tensor:
         return torch.sigmoid(x + self.shift) * (self.max_val - self.min_val) + self.min_val
 
     def extra_repr(self) -> str:
-        return f"min_val={self.min_val}, max_val={self.max_val}, shift={self.shift:.6f}"
+        return f"value_at_zero={self.value_at_zero}, min_val={self.min_val}, max_val={self.max_val}"
 
 
-SCALE_MAPPINGS: Dict[str, BoundedScale] = {"bounded_sigmoid_1.0_2.0": BoundedScale(1.0, 2.0)}
+SCALE_MAPPINGS: Dict[str, BoundedScale] = {mapping.name: mapping for mapping in (BoundedScale(1.0, 2.0),)}
 
 
 def register_scale_mappings() -> None:
-    """Adds ``SCALE_MAPPINGS`` to tensordict's mappings; safe to call repeatedly. A name that
-    already maps to something else is an error, not a silent replacement."""
+    """Adds ``SCALE_MAPPINGS`` to tensordict's mappings; safe to call repeatedly, also after a
+    reload of this module (an equal mapping under the name is kept). A name that already maps to
+    something else is an error, not a silent replacement."""
     for name, mapping in SCALE_MAPPINGS.items():
         try:
             registered = mappings(name)
@@ -65,7 +74,7 @@ def register_scale_mappings() -> None:
             registered = None
         if registered is None:
             add_custom_mapping(name, mapping)
-        elif registered is not mapping:
+        elif not (type(registered).__name__ == "BoundedScale" and repr(registered) == repr(mapping)):
             raise RuntimeError(
                 f"scale mapping {name!r} is already registered with tensordict as {registered!r}; "
                 f"benchmarl-gaingain expected to register {mapping!r} under it"

@@ -57,6 +57,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
+import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from benchmarl_gaingain.evaluation import compare_role, compare_to_reference, exploration_scales, game_of, game_roles, load_policy_folder, RANDOM_OPPONENTS_SEED_OFFSET  # noqa: E402
@@ -249,10 +250,8 @@ def scale_summary(trained: LoadedPolicy, teams: list, episodes: int, seed: int) 
     scales = exploration_scales(trained, teams, episodes, seed)
     if scales is None:
         return {"candidate_scale_median": float("nan"), "candidate_scale_p95": float("nan")}
-    return {
-        "candidate_scale_median": scales.median().item(),
-        "candidate_scale_p95": scales.double().quantile(0.95).item(),
-    }
+    median, p95 = scales.double().quantile(torch.tensor([0.5, 0.95], dtype=torch.float64)).tolist()
+    return {"candidate_scale_median": median, "candidate_scale_p95": p95}
 
 
 def run_against_untrained(

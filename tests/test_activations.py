@@ -4,7 +4,7 @@ import pytest
 import torch
 from torch.func import grad, vmap
 
-from benchmarl_gaingain.models.activations import Tanh
+from benchmarl_gaingain.models.activations import logistic_tanh, Tanh
 
 # float32 tanh through 2 sigmoid(2x) - 1: at most 1.8e-7 from torch.tanh (module docstring)
 FORWARD_TOLERANCE = 2.5e-7
@@ -38,6 +38,7 @@ def test_recorded_and_unrecorded_passes_give_the_same_numbers(inputs):
     with torch.no_grad():
         unrecorded = Tanh()(inputs)
     assert torch.equal(Tanh()(x).detach(), unrecorded)
+    assert torch.equal(logistic_tanh(inputs), unrecorded)  # the in-place passes: the out-of-place numbers
     assert Tanh()(x).grad_fn is not None
 
 

@@ -11,6 +11,7 @@ from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Experiment
 from benchmarl.models import MlpConfig
 
+from benchmarl_gaingain.evaluation import exploration_scales
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.policy_io import export_group_policies
@@ -80,9 +81,13 @@ def test_trained_policies_against_their_sampled_selves_report_their_scale(policy
     paired_test = load_script()
     table = paired_test.run_against_baseline(policy_folder, episodes=4, seed=0, out=tmp_path, baseline="sampled")
     assert len(table) == 6 and all(name.startswith("sampled ") for name in table["challenged"])
-    # MAPPO policies have a scale; BenchMARL's biased_softplus_1.0 keeps it above its 0.01 floor
-    assert (table["candidate_scale_median"] > 0.01).all()
     assert (table["candidate_scale_p95"] >= table["candidate_scale_median"]).all()
+    # the scales of the deterministic game that the row's candidate played
+    row = table.iloc[0]
+    policies = paired_test.load_folder(policy_folder)
+    trained = policies[row["candidate"], row["role"]]
+    scales = exploration_scales(trained, paired_test.fixed_teams(policies, row["candidate"], row["role"]), 4, 0)
+    assert row["candidate_scale_median"] == pytest.approx(scales.double().quantile(0.5).item())
     saved = pd.read_csv(tmp_path / "trained_vs_sampled.csv")
     assert saved["candidate_scale_median"].tolist() == pytest.approx(table["candidate_scale_median"].tolist())
 

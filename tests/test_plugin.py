@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Optional
 
 import pytest
 import torch
@@ -91,12 +92,13 @@ def test_attention_gain_as_a_layer_of_a_sequence():
     assert isinstance(config.model_configs[0], AttentionGainConfig)
 
 
-def run_benchmarl(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
-    """``python -m benchmarl.run`` from a folder outside the repository."""
+def run_benchmarl(tmp_path: Path, *overrides: str, hydra_dir: Optional[Path] = None) -> subprocess.CompletedProcess:
+    """``python -m benchmarl.run`` from a folder outside the repository; hydra's own folder is
+    ``hydra_dir`` (default tmp_path/hydra)."""
     tmp_path.mkdir(parents=True, exist_ok=True)
     return subprocess.run(
         [sys.executable, "-m", "benchmarl.run", *overrides, *TINY_RUN, f"experiment.save_folder={tmp_path}",
-         f"hydra.run.dir={tmp_path / 'hydra'}"],
+         f"hydra.run.dir={hydra_dir or tmp_path / 'hydra'}"],
         cwd=tmp_path,
         capture_output=True,
         text=True,

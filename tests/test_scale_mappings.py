@@ -1,5 +1,8 @@
 """The bounded exploration scale: BenchMARL's starting value, its bounds, and its registration."""
 
+import subprocess
+import sys
+
 import pytest
 import torch
 from tensordict.nn import NormalParamExtractor
@@ -36,7 +39,10 @@ def test_the_name_reaches_benchmarls_normal_extractor():
 def test_registration_is_idempotent_and_refuses_a_different_mapping(monkeypatch):
     register_scale_mappings()
     register_scale_mappings()
-    assert mappings(NAME) is SCALE_MAPPINGS[NAME]
+    assert mappings(NAME) is SCALE_MAPPINGS[NAME] and SCALE_MAPPINGS[NAME].name == NAME
+    # a reloaded module's equal mapping is the same mapping; another one under the name is not
+    monkeypatch.setitem(scale_mappings.SCALE_MAPPINGS, NAME, BoundedScale(1.0, 2.0))
+    register_scale_mappings()
     monkeypatch.setitem(scale_mappings.SCALE_MAPPINGS, NAME, BoundedScale(1.0, 3.0))
     with pytest.raises(RuntimeError, match=f"scale mapping '{NAME}' is already registered"):
         register_scale_mappings()
@@ -48,13 +54,26 @@ def test_bad_bounds_are_refused(args):
         BoundedScale(*args)
 
 
-def test_a_mappo_run_with_it_trains_and_reloads(tmp_path):
-    from benchmarl.hydra_config import reload_experiment_from_file
+RELOAD = """
+import sys
+from benchmarl.hydra_config import reload_experiment_from_file
+from tensordict.nn import NormalParamExtractor
+assert "benchmarl_gaingain" not in sys.modules
+experiment = reload_experiment_from_file(sys.argv[1])  # hydra's plugin registers the package
+used = [m.scale_mapping for m in experiment.policy.modules() if isinstance(m, NormalParamExtractor)]
+print(experiment.algorithm_config.scale_mapping, len(used), {type(m).__name__ for m in used})
+"""
 
-    done = run_benchmarl(tmp_path, "model=attention_gain", "task=vmas/simple_tag", f"algorithm.scale_mapping={NAME}")
+
+def test_a_mappo_run_with_it_trains_and_reloads_through_hydra_in_a_fresh_process(tmp_path):
+    done = run_benchmarl(
+        tmp_path, "model=attention_gain", "task=vmas/simple_tag", f"algorithm.scale_mapping={NAME}",
+        hydra_dir=tmp_path,  # hydra's folder next to the run, where BenchMARL's reload looks for it
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     checkpoint = sorted(tmp_path.glob("*/checkpoints/checkpoint_*.pt"))[-1]
-    experiment = reload_experiment_from_file(str(checkpoint))
-    assert experiment.algorithm_config.scale_mapping == NAME
-    used = [m.scale_mapping for m in experiment.policy.modules() if isinstance(m, NormalParamExtractor)]
-    assert used and all(isinstance(m, BoundedScale) for m in used)
+    reloaded = subprocess.run(
+        [sys.executable, "-c", RELOAD, str(checkpoint)], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
+    assert reloaded.returncode == 0, reloaded.stderr[-3000:]
+    assert reloaded.stdout.strip().splitlines()[-1] == f"{NAME} 2 {{'BoundedScale'}}"  # simple_tag's two groups

@@ -329,6 +329,11 @@ class TrainingTrace(Callback):
         super().__init__()
         self.series: Dict[str, List[float]] = {name: [] for name in self.SERIES}
 
+    def on_setup(self):
+        groups = list(self.experiment.train_group_map)
+        if len(groups) != 1:  # on_train_end runs once per group: the series would interleave them
+            raise ValueError(f"TrainingTrace traces one trained group; this experiment trains {groups}")
+
     def on_batch_collected(self, batch: TensorDictBase):
         scales = [batch.get((group, "scale")) for group in self.experiment.group_map]
         self.series["mean_exploration_scale"].append(float(torch.cat([s.flatten() for s in scales]).mean()))

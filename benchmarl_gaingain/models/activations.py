@@ -38,7 +38,7 @@ def logistic_tanh(x: Tensor) -> Tensor:
 
 def _logistic_tanh_unrecorded(x: Tensor) -> Tensor:
     """The same numbers as ``logistic_tanh``, bit for bit, computed in place on one fresh tensor
-    (one allocation instead of four: up to 2x faster on the attention layers' activations,
+    (one allocation instead of four: 1.0-2.2x as fast on the attention layers' activations,
     results/bench/README.md). Only where no graph records the ops: autograd would need the
     sigmoid's output that the in-place ops overwrite."""
     return torch.mul(x, 2).sigmoid_().mul_(2).sub_(1)
