@@ -5,8 +5,9 @@ of 0, with no upper bound. In self-play the scale can then grow without limit: t
 GNN evaders committed when issue 20 was filed had a median scale of 66, and the committed
 450k-frame MLP evaders reach 12.6 at their 95th percentile (median 0.70; `eval/paired_test.py
 --against-sampled` reports it), where TanhNormal's actions are random +-1 and the deterministic
-action the tests play no longer says what the trained policy does. ``bounded_sigmoid_1.0_2.0`` is the same 1.0 at an output of 0 (so every actor starts as
-with BenchMARL's default), with the default's lower bound 0.01 and an upper bound of 2.0:
+action the tests play no longer says what the trained policy does. ``bounded_sigmoid_1.0_2.0``
+is the same 1.0 at an output of 0 (so every actor starts as with BenchMARL's default), with the
+default's lower bound 0.01 and an upper bound of 2.0:
 
     scale(x) = 0.01 + (2.0 - 0.01) * sigmoid(x + shift),   shift such that scale(0) = 1.0
 
@@ -74,7 +75,7 @@ def register_scale_mappings() -> None:
             registered = None
         if registered is None:
             add_custom_mapping(name, mapping)
-        elif not (type(registered).__name__ == "BoundedScale" and repr(registered) == repr(mapping)):
+        elif repr(registered) != repr(mapping):  # the class name and its bounds
             raise RuntimeError(
                 f"scale mapping {name!r} is already registered with tensordict as {registered!r}; "
                 f"benchmarl-gaingain expected to register {mapping!r} under it"
