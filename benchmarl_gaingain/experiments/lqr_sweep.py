@@ -46,6 +46,14 @@ VARIANTS: Dict[str, dict] = {
     # of the value targets and PPO clips 2-7% of the samples, so the policy moves little per batch
     "epochs_10": dict(epochs=10),
     "epochs_20": dict(epochs=20),
+    # GAE's lambda: at 0.95 an agent's advantage at step k sums the TD errors of every later step,
+    # so it carries the exploration noise of all N agents over the rest of the episode; at 0 only
+    # that of step k. The critic explains 0.86-0.996 of the value targets, so its bias may cost
+    # less than that noise (20 epochs fit it best).
+    "lambda_0.5": dict(lmbda=0.5),
+    "lambda_0": dict(lmbda=0.0),
+    "lambda_0.5_epochs_20": dict(lmbda=0.5, epochs=20),
+    "lambda_0_epochs_20": dict(lmbda=0.0, epochs=20),
 }
 
 
@@ -91,8 +99,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         gap = lqr.paired_gap(run.evaluation.costs, reference)
         rows.append(dict(
             variant=name, **{k: getattr(settings, k) for k in ("lr", "reward_scale", "scale_mapping", "episodes_per_batch",
-                                                                "epochs", "minibatches", "gain_layer_width",
-                                                                "learn_scale")},
+                                                                "epochs", "minibatches", "lmbda",
+                                                                "gain_layer_width", "learn_scale")},
             episodes=budget, iterations=settings.rl_iterations,
             final_cost=float(run.evaluation.costs.mean()), gap_to_reference=gap["gap"],
             gap_to_reference_se=gap["standard_error"], best_cost_on_curve=min(run.costs),
