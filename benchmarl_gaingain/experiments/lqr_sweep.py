@@ -49,7 +49,10 @@ VARIANTS: Dict[str, dict] = {
     # GAE's lambda: at 0.95 an agent's advantage at step k sums the TD errors of every later step,
     # so it carries the exploration noise of all N agents over the rest of the episode; at 0 only
     # that of step k. The critic explains 0.86-0.996 of the value targets, so its bias may cost
-    # less than that noise (20 epochs fit it best).
+    # less than that noise (20 epochs fit it best). At 1 the advantage is the Monte-Carlo return
+    # minus the critic's value: no bias from the critic's errors.
+    "lambda_1": dict(lmbda=1.0),
+    "lambda_1_epochs_20": dict(lmbda=1.0, epochs=20),
     "lambda_0.5": dict(lmbda=0.5),
     "lambda_0": dict(lmbda=0.0),
     "lambda_0.5_epochs_20": dict(lmbda=0.5, epochs=20),
