@@ -184,6 +184,20 @@ def test_batched_envs_play_their_instances_and_random_mode_draws_from_the_pool()
     assert drawn.any(0).sum() > 1, "envs draw different instances"
 
 
+def test_settings_comm_radius_reaches_the_robots_observations():
+    """A robot 0.8 m away is observed at comm_radius 1.0, not at the paper's 0.5."""
+    seen = {}
+    for radius in (0.5, 1.0):
+        config = navigation.game_config(replace(navigation.FULL, comm_radius=radius), n_agents=2)
+        env = make_env(1, **{key: config[key] for key in ("game", "comm_radius", "observe_time", "observation_frame")},
+                       instance_seeds=[0], n_agents=2)
+        env.reset()
+        env.scenario.state[0, 1, :2] = env.scenario.state[0, 0, :2] + torch.tensor([0.8, 0.0], dtype=torch.float64)
+        env.scenario._state_changed()  # the scenario caches each step's observations
+        seen[radius] = env.scenario.observation(env.scenario.world.agents[0])["neighbour_mask"][0, 0].item()
+    assert seen == {0.5: 0.0, 1.0: 1.0}
+
+
 def test_invalid_config_names_the_field():
     with pytest.raises(ValueError, match="n_agents=1"):
         make_env(1, n_agents=1)

@@ -146,6 +146,9 @@ class Settings:
     # false: the exploration scale stays at exploration_scale (AttentionGainConfig.learn_scale).
     learn_scale: bool = True
     observation_frame: str = "body"  # the task's (tasks/unicycle_navigation.py)
+    # r_comm, who a robot observes: the paper's equals d_prox (0.5 m), so a robot sees another
+    # only once inside the disc where the pair cost starts; larger radii let it see contacts coming.
+    comm_radius: float = 0.5
     evaluation_instances: int = 20
     ilqr_budgets: tuple[int, ...] = (*range(1, 11), ILQRSettings.max_iterations)
     scalability_agents: tuple[int, ...] = (4, 7, 8, 10, 15)
@@ -398,6 +401,7 @@ def game_config(settings: Settings, n_agents: int = TRAINING_AGENTS) -> dict:
         "game": settings.game,
         "observe_time": settings.observe_time,
         "observation_frame": settings.observation_frame,
+        "comm_radius": settings.comm_radius,
     }
 
 
@@ -580,6 +584,10 @@ SWEEP_VARIANTS = {
     ),
     "body_gamma_1_time": dict(observation_frame="body", gamma=1.0, observe_time=True),
     "body_gamma_0.99": dict(observation_frame="body", gamma=0.99, observe_time=False),
+    # compare's settings (Settings) with the communication radius at d_prox (the paper's) and above
+    "comm_radius_0.5": dict(comm_radius=0.5),
+    "comm_radius_1.0": dict(comm_radius=1.0),
+    "comm_radius_2.0": dict(comm_radius=2.0),
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
