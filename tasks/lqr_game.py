@@ -28,12 +28,22 @@ With the proximity graph the cost depends on the state through W, so it is no lo
 instance's quadratic game and the LQR optimum does not bound it; its reference is the best
 linear gain masked by the same graph (``experiments/lqr_model_based.py``).
 
-Every agent gets reward -reward_scale * c(k) / N: the rewards sum to -reward_scale * c(k) and
-each agent's return is the team's, so the game stays the cooperative one the baselines
-minimise. (An x_i (M x)_i split would also sum to -c(k), but then agent i would count the cross
-terms M_ij x_i x_j once instead of twice, and the agents' equilibrium would not be the team
-optimum.) ``reward_scale`` only rescales the learning signal (costs are of order 1e-3 per
-step); ``info["stage_cost"]`` is the unscaled c(k) per env.
+Rewards, ``reward_split``:
+
+- ``team`` (default): every agent gets -reward_scale * c(k) / N: the rewards sum to
+  -reward_scale * c(k) and each agent's return is the team's, so the game stays the cooperative
+  one the baselines minimise. (An x_i (M x)_i split would also sum to -c(k), but then agent i
+  would count the cross terms M_ij x_i x_j once instead of twice, and the agents' equilibrium
+  would not be the team optimum.)
+- ``own_terms``: agent i gets -reward_scale * c_i(k), the terms of c(k) in which x_i or u_i
+  appears (cross terms in full, so the rewards sum to more than c(k)). The dynamics do not
+  couple the agents, so u_i moves x_i only, and every term left out of c_i is moved by u_i only
+  through the other agents' feedback on x_i: c_i drops the other agents' exploration noise from
+  agent i's return at the price of that part of its gradient. A learning signal, not another
+  game: the evaluation is on c(k).
+
+``reward_scale`` only rescales the learning signal (costs are of order 1e-3 per step);
+``info["stage_cost"]`` is the unscaled c(k) per env.
 
 Observation of agent i (a dict, so BenchMARL's ``attention_gain`` picks its structured layout):
 ``own_state`` [X], ``neighbour_states`` [N - 1, X] (the other agents in index order, zero where
@@ -58,6 +68,7 @@ from vmas.simulator.scenario import BaseScenario
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
 
 GRAPHS = ("known", "proximity")
+REWARD_SPLITS = ("team", "own_terms")
 EIGENVALUE_FLOOR = 0.2  # the lowest eigenvalue of LqrInstance.random's cost matrices
 
 
@@ -175,10 +186,25 @@ class GameModel:
         input_weight = self._cost_matrix(self.input_cost, self.instance.agent_action_dim, states, step)
         return _quadratic(states, state_weight) + _quadratic(actions, input_weight)
 
+    def agent_stage_costs(self, states: Tensor, actions: Tensor, step: Tensor) -> Tensor:
+        """The terms of ``stage_cost`` in which agent i's state or action appears, [batch, N]."""
+        state_weight = self._cost_matrix(self.state_cost, self.instance.agent_state_dim, states, step)
+        input_weight = self._cost_matrix(self.input_cost, self.instance.agent_action_dim, states, step)
+        return _terms_involving(states, state_weight, self.instance.n_agents) + _terms_involving(
+            actions, input_weight, self.instance.n_agents
+        )
+
     def terminal_cost(self, states: Tensor) -> Tensor:
         """x(K)^T (M(K) (.) W(K)) x(K), [batch]."""
+        return _quadratic(states, self._terminal_weight(states))
+
+    def agent_terminal_costs(self, states: Tensor) -> Tensor:
+        """The terms of ``terminal_cost`` in which agent i's state appears, [batch, N]."""
+        return _terms_involving(states, self._terminal_weight(states), self.instance.n_agents)
+
+    def _terminal_weight(self, states: Tensor) -> Tensor:
         last = torch.full(states.shape[:1], self.instance.horizon, dtype=torch.long, device=states.device)
-        return _quadratic(states, self._cost_matrix(self.state_cost, self.instance.agent_state_dim, states, last))
+        return self._cost_matrix(self.state_cost, self.instance.agent_state_dim, states, last)
 
     def next_state(self, states: Tensor, actions: Tensor, noise: Tensor) -> Tensor:
         return states + actions @ self.input_matrix.T + noise
@@ -199,6 +225,7 @@ class LqrGameScenario(BaseScenario):
         initial_state_bound: float = 0.1,
         observe_time: bool = False,
         reward_scale: float = 1.0,
+        reward_split: str = "team",
         u_range: float = 10.0,
     ) -> World:
         for name, value in (
@@ -207,6 +234,9 @@ class LqrGameScenario(BaseScenario):
             require_positive(name, value)
         if not isinstance(observe_time, bool):
             raise ValueError(f"lqr_game observe_time={observe_time!r}: expected true or false")
+        if reward_split not in REWARD_SPLITS:
+            raise ValueError(f"lqr_game reward_split={reward_split!r}: expected one of {list(REWARD_SPLITS)}")
+        self.reward_split = reward_split
         self.game = GameModel(
             graph, proximity_radius, device, horizon, n_agents=n_agents, instance_seed=instance_seed,
             agent_state_dim=agent_state_dim, agent_action_dim=agent_action_dim,
@@ -234,6 +264,7 @@ class LqrGameScenario(BaseScenario):
         self.state = torch.zeros(batch_dim, self.instance.state_dim, dtype=torch.float64, device=device)
         self.time = torch.zeros(batch_dim, dtype=torch.long, device=device)  # k, per env
         self.stage_cost = torch.zeros(batch_dim, dtype=torch.float64, device=device)
+        self.agent_costs = torch.zeros(batch_dim, n_agents, dtype=torch.float64, device=device)  # own_terms
         self._observations = None
         return world
 
@@ -243,6 +274,7 @@ class LqrGameScenario(BaseScenario):
         self.state[envs] = self._uniform(self.state[envs].shape, bound)
         self.time[envs] = 0
         self.stage_cost[envs] = 0.0
+        self.agent_costs[envs] = 0.0
         self._observations = None
 
     def _uniform(self, shape, bound: float) -> Tensor:
@@ -251,13 +283,19 @@ class LqrGameScenario(BaseScenario):
     def pre_step(self):
         action = torch.cat([agent.action.u for agent in self.world.agents], dim=-1).to(torch.float64)
         cost = self.game.stage_cost(self.state, action, self.time)
+        if self.reward_split == "own_terms":
+            agent_costs = self.game.agent_stage_costs(self.state, action, self.time)
         noise = self._uniform(self.state.shape, self.instance.noise_bound)
         self.state = self.game.next_state(self.state, action, noise)
         self.time = self.time + 1
         last = self.time == self.instance.horizon
         if last.any():  # the terminal cost's mask costs an eigendecomposition with the proximity graph
             cost = cost + torch.where(last, self.game.terminal_cost(self.state), 0.0)
+            if self.reward_split == "own_terms":
+                agent_costs = agent_costs + torch.where(last[:, None], self.game.agent_terminal_costs(self.state), 0.0)
         self.stage_cost = cost
+        if self.reward_split == "own_terms":
+            self.agent_costs = agent_costs
         self._observations = None
 
     def observation(self, agent: Agent) -> dict:
@@ -268,6 +306,8 @@ class LqrGameScenario(BaseScenario):
         return {key: value[:, i] for key, value in self._observations.items()}
 
     def reward(self, agent: Agent) -> Tensor:
+        if self.reward_split == "own_terms":
+            return (-self.reward_scale * self.agent_costs[:, self.agent_index[agent.name]]).float()
         return (-self.reward_scale * self.stage_cost / self.instance.n_agents).float()
 
     def done(self) -> Tensor:
@@ -280,3 +320,14 @@ class LqrGameScenario(BaseScenario):
 def _quadratic(v: Tensor, matrices: Tensor) -> Tensor:
     """v^T A v per env: v [batch, n], matrices [batch, n, n]."""
     return torch.einsum("bi,bij,bj->b", v, matrices, v)
+
+
+def _terms_involving(v: Tensor, matrices: Tensor, n_agents: int) -> Tensor:
+    """Per agent i, the terms v_a A_ab v_b of v^T A v with a or b in agent i's block (A
+    symmetric): 2 v_i^T (A v)_i - v_i^T A_ii v_i, [batch, N]."""
+    blocks = v.view(v.shape[0], n_agents, -1)  # [batch, N, block]
+    size = blocks.shape[-1]
+    rows = (blocks * (matrices @ v.unsqueeze(-1)).view_as(blocks)).sum(-1)  # v_i^T (A v)_i
+    diagonal = matrices.view(v.shape[0], n_agents, size, n_agents, size).diagonal(dim1=1, dim2=3)  # [b, s, s, N]
+    own = torch.einsum("bni,bijn,bnj->bn", blocks, diagonal, blocks)  # v_i^T A_ii v_i
+    return 2 * rows - own

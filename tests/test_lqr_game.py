@@ -15,6 +15,7 @@ from benchmarl_gaingain.experiments.lqr import ModelPolicy
 from benchmarl_gaingain.experiments.lqr_model_based import time_varying_linear_policy
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.plugin import register
+from benchmarl_gaingain.tasks import lqr_game as lqr_game_module
 from benchmarl_gaingain.tasks.lqr_game import game_instance
 from benchmarl_gaingain.tasks.registry import GainGainTask, STATE
 
@@ -95,6 +96,56 @@ def test_rewards_sum_to_minus_the_stage_cost_of_the_instance_matrices():
         np.testing.assert_allclose(info, np.broadcast_to(cost[:, None], info.shape), rtol=1e-5)
         assert next_td["done"].all() == (k == HORIZON - 1)
         assert next_td["terminated"].all() == (k == HORIZON - 1)
+
+
+def _cost_without(v, matrices, agent, block):
+    """v^T A v with agent's block of v set to zero, per env."""
+    kept = v.copy()
+    kept[:, agent * block:(agent + 1) * block] = 0.0
+    return np.einsum("ei,eij,ej->e", kept, matrices, kept)
+
+
+@pytest.mark.parametrize("block", [1, 2])
+def test_terms_involving_an_agent_are_the_cost_minus_the_cost_without_it(block):
+    generator = torch.Generator().manual_seed(3)
+    n_agents, batch = 4, 6
+    v = torch.randn(batch, n_agents * block, generator=generator, dtype=torch.float64)
+    a = torch.randn(batch, n_agents * block, n_agents * block, generator=generator, dtype=torch.float64)
+    matrices = a + a.transpose(-1, -2)
+    terms = lqr_game_module._terms_involving(v, matrices, n_agents).numpy()
+    full = np.einsum("ei,eij,ej->e", v.numpy(), matrices.numpy(), v.numpy())
+    for agent in range(n_agents):
+        expected = full - _cost_without(v.numpy(), matrices.numpy(), agent, block)
+        np.testing.assert_allclose(terms[:, agent], expected, rtol=1e-10, atol=1e-12)
+
+
+def test_own_terms_rewards_are_the_terms_with_the_agents_state_or_action():
+    scale = 10.0
+    env = make_env(reward_split="own_terms", reward_scale=scale)
+    instance = scenario_of(env).instance
+    for k, (x, u, next_td, scenario) in enumerate(play(env)):
+        x, u = x.numpy(), u.numpy()
+        state_cost = np.broadcast_to(instance.state_cost[k], (x.shape[0], *instance.state_cost[k].shape))
+        input_cost = np.broadcast_to(instance.input_cost[k], (u.shape[0], *instance.input_cost[k].shape))
+        expected = np.stack([
+            np.einsum("ei,eij,ej->e", x, state_cost, x) - _cost_without(x, state_cost, i, 1)
+            + np.einsum("ei,eij,ej->e", u, input_cost, u) - _cost_without(u, input_cost, i, 1)
+            for i in range(instance.n_agents)
+        ], -1)
+        if k == HORIZON - 1:
+            x_final = scenario.state.numpy()
+            terminal = np.broadcast_to(instance.state_cost[HORIZON], state_cost.shape)
+            expected += np.stack([
+                np.einsum("ei,eij,ej->e", x_final, terminal, x_final) - _cost_without(x_final, terminal, i, 1)
+                for i in range(instance.n_agents)
+            ], -1)
+        rewards = next_td["agents", "reward"][..., 0].double().numpy()
+        np.testing.assert_allclose(rewards, -scale * expected, rtol=1e-5, atol=1e-9)
+        # the evaluation's team cost in info is unchanged by the split
+        team = np.einsum("ei,eij,ej->e", x, state_cost, x) + np.einsum("ei,eij,ej->e", u, input_cost, u)
+        if k == HORIZON - 1:
+            team += np.einsum("ei,eij,ej->e", x_final, terminal, x_final)
+        np.testing.assert_allclose(next_td["agents", "info", "stage_cost"][..., 0, 0].double().numpy(), team, rtol=1e-5)
 
 
 def test_lqr_gains_played_in_the_env_cost_their_expectation():
@@ -207,6 +258,8 @@ def test_bad_options_are_refused_by_name():
             make_env(**{option: value})
     with pytest.raises(ValueError, match="observe_time='yes': expected true or false"):
         make_env(observe_time="yes")
+    with pytest.raises(ValueError, match=r"reward_split='mine': expected one of \['team', 'own_terms'\]"):
+        make_env(reward_split="mine")
 
 
 def test_instance_is_the_one_the_experiment_builds():

@@ -192,6 +192,10 @@ class Settings:
     # the mean moves per update relative to the scale, so a scale that shrinks may stall it; the
     # run records the mean scale of every batch (TrainingTrace: details["mean_exploration_scale"]).
     learn_scale: bool = True
+    # The game's reward_split (tasks/lqr_game.py): "team" gives every agent c(k) / N, "own_terms"
+    # agent i the terms of c(k) with x_i or u_i, which leave the other agents' exploration noise
+    # out of its return. Either way the evaluation is on the team cost.
+    reward_split: str = "team"
 
     @property
     def rl_iterations(self) -> int:
@@ -261,12 +265,12 @@ class ModelPolicy:
         return tensordict.set((GROUP, "action"), action.unflatten(-1, (self.n_agents, -1)).float())
 
 
-def lqr_task(game: str, observe_time: bool = False, reward_scale: float = 1.0) -> GainGainClass:
+def lqr_task(game: str, observe_time: bool = False, reward_scale: float = 1.0, reward_split: str = "team") -> GainGainClass:
     """The task of ``game``. ``reward_scale`` is meant for x(0) in [-0.1, 0.1]; costs grow with
     the square of the initial spread, so a wider game divides it by the square of the ratio and
     its rewards keep the same size."""
     task = GainGainTask.LQR_GAME.get_from_yaml()
-    options = dict(GAMES[game], observe_time=observe_time)
+    options = dict(GAMES[game], observe_time=observe_time, reward_split=reward_split)
     spread = options.get("initial_state_bound", task.config["initial_state_bound"]) / 0.1
     task.config.update(options, reward_scale=reward_scale / spread**2)
     return task
@@ -692,7 +696,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
             task = lqr_task(games[method.game], method.observe_time, settings.reward_scale)
             runs[name] = run_model_based(task, settings, args.seed, name)
         else:
-            task = lqr_task(games[method.game], method.observe_time, settings.reward_scale)
+            task = lqr_task(games[method.game], method.observe_time, settings.reward_scale, settings.reward_split)
             runs[name] = run_attention_gain(task, settings, args.seed)
         runs[name].details["wall_time_s"] = time.perf_counter() - method_started
 

@@ -57,6 +57,10 @@ VARIANTS: Dict[str, dict] = {
     "lambda_0": dict(lmbda=0.0),
     "lambda_0.5_epochs_20": dict(lmbda=0.5, epochs=20),
     "lambda_0_epochs_20": dict(lmbda=0.0, epochs=20),
+    # credit assignment: agent i's reward holds only the cost terms with its own state or action,
+    # so its advantage no longer carries the other agents' exploration noise (tasks/lqr_game.py)
+    "own_terms": dict(reward_split="own_terms"),
+    "own_terms_epochs_20": dict(reward_split="own_terms", epochs=20),
 }
 
 
@@ -95,7 +99,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     rows, curves = [], {}
     for name in tqdm(args.variants, desc="variants"):
         settings = dataclasses.replace(base, episode_budget=budget, **VARIANTS[name])
-        task = lqr.lqr_task(args.game, args.observe_time, settings.reward_scale)
+        task = lqr.lqr_task(args.game, args.observe_time, settings.reward_scale, settings.reward_split)
         started = time.perf_counter()
         run = lqr.run_attention_gain(task, settings, args.seed)
         wall = time.perf_counter() - started
@@ -103,7 +107,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         rows.append(dict(
             variant=name, **{k: getattr(settings, k) for k in ("lr", "reward_scale", "scale_mapping", "episodes_per_batch",
                                                                 "epochs", "minibatches", "lmbda",
-                                                                "gain_layer_width", "learn_scale")},
+                                                                "gain_layer_width", "learn_scale", "reward_split")},
             episodes=budget, iterations=settings.rl_iterations,
             final_cost=float(run.evaluation.costs.mean()), gap_to_reference=gap["gap"],
             gap_to_reference_se=gap["standard_error"], best_cost_on_curve=min(run.costs),

@@ -20,5 +20,8 @@ initial_state_bound: 0.1
 observe_time: false
 # Rewards are -reward_scale * c(k) / N; the scale only sizes the learning signal.
 reward_scale: 1.0
+# team: every agent gets c(k) / N; own_terms: agent i gets the terms of c(k) with its state or
+# action (tasks/lqr_game.py explains the trade).
+reward_split: team
 # VMAS clamps actions to [-u_range, u_range]; far above what the game needs.
 u_range: 10.0
