@@ -19,7 +19,9 @@ controls at the experiments' tolerance (relative cost decrease 1e-6, ``navigatio
 - ``dpilqr_euler``: the same solver on the explicit-Euler unicycle that this project's game and
   baseline use (``dp_ilqr.unicycle_step``), i.e. on the very problem our solver solves;
 - ``ours_centralized``: ``dp_ilqr.ilqr``, our potential iLQR on the joint system;
-- ``ours_dp_ilqr``: ``dp_ilqr.dp_ilqr``, the distributed solver the experiments report.
+- ``ours_dp_ilqr``: ``dp_ilqr.dp_ilqr``, the distributed solver the experiments report;
+
+ours at the experiments' settings (at most 100 iterations per problem or sub-problem).
 
 Every plan's controls are scored under both cost functions (ours, ``NavigationProblem.potential``
 rolled out with Euler; dpilqr's ``GameCost`` rolled out with its own model): the two agree on the
@@ -60,9 +62,10 @@ from benchmarl_gaingain.output_files import claim_output_dir, OutputExistsError,
 from benchmarl_gaingain.tasks.unicycle_navigation import GAMES, task_instance
 from benchmarl_gaingain.versions import package_versions
 
-# dpilqr's solver gives up on its first failed line search; its cap on iterations must only be a
-# guard, far above the dozen our solver needs on these instances.
+# dpilqr's solver gives up on its first failed line search; its cap on iterations is only a guard,
+# far above the 10-45 it takes on these instances. Ours run at the experiments' settings.
 DPILQR_MAX_ITERATIONS = 1000
+OUR_SETTINGS = ILQRSettings(max_iterations=max(FULL.ilqr_budgets), tol=ILQR_TOLERANCE)
 
 try:
     import dpilqr
@@ -189,7 +192,7 @@ def main(argv=None) -> None:
 def check_instance(problem: NavigationProblem, side: float) -> dict:
     """Every solver of the module docstring on ``problem``: cost, iterations, seconds, and each plan
     scored under both codes' costs."""
-    settings = ILQRSettings(max_iterations=DPILQR_MAX_ITERATIONS, tol=ILQR_TOLERANCE)
+    settings = OUR_SETTINGS
     solvers = {name: solve_with_dpilqr(problem, euler) for name, euler in (("dpilqr_native", False), ("dpilqr_euler", True))}
     started = time.perf_counter()
     centralized = ilqr(problem, settings=settings)
