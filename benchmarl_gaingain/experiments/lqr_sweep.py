@@ -33,6 +33,10 @@ VARIANTS: Dict[str, dict] = {
     "rewards_x1000": dict(lr=5e-3, scale_mapping="biased_softplus_0.05_0.0001"),
     "scale_0.005": dict(lr=5e-3),
     "lr_1e-3": dict(lr=1e-3),
+    # larger steps: twice the batch (half the updates) did worse and more epochs slightly better,
+    # so the descent may be limited by how far each update moves
+    "lr_1e-2": dict(lr=1e-2),
+    "lr_2e-2": dict(lr=2e-2),
     "lr_1e-3_batch_50": dict(lr=1e-3, episodes_per_batch=50),
     "batch_50": dict(episodes_per_batch=50),
     "scale_0.001": dict(scale_mapping="biased_softplus_0.001_0.00001"),
