@@ -107,6 +107,7 @@ from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
 from benchmarl_gaingain.tasks.lqr_game import GameModel
 from benchmarl_gaingain.tasks.registry import GainGainClass, GainGainTask, STATE
+from benchmarl_gaingain.training_trace import TrainingTrace
 from benchmarl_gaingain.versions import package_versions
 
 GROUP = "agents"
@@ -316,35 +317,6 @@ class GameCostCurve(Callback):
         done = self.experiment.n_iters_performed + 1
         if done % self.every == 0 or done == self.iterations:
             self.record(done)
-
-
-class TrainingTrace(Callback):
-    """Per iteration (the LQR game has one group), what says why MAPPO descends or stalls: the
-    mean exploration scale of the collected batch (over every agent and step), and over the
-    iteration's minibatch steps the mean of the critic's explained variance of the value
-    targets (torchrl's ClipPPOLoss; near 0 when the critic predicts nothing, so the advantages
-    are the raw returns' noise) and of the fraction of samples whose probability ratio the clip
-    cut (near 0 when the steps are small against the scale, high when PPO's clip is what bounds
-    them)."""
-
-    SERIES = ("mean_exploration_scale", "explained_variance", "clip_fraction")
-
-    def __init__(self):
-        super().__init__()
-        self.series: Dict[str, List[float]] = {name: [] for name in self.SERIES}
-
-    def on_setup(self):
-        groups = list(self.experiment.train_group_map)
-        if len(groups) != 1:  # on_train_end runs once per group: the series would interleave them
-            raise ValueError(f"TrainingTrace traces one trained group; this experiment trains {groups}")
-
-    def on_batch_collected(self, batch: TensorDictBase):
-        scales = [batch.get((group, "scale")) for group in self.experiment.group_map]
-        self.series["mean_exploration_scale"].append(float(torch.cat([s.flatten() for s in scales]).mean()))
-
-    def on_train_end(self, training_td: TensorDictBase, group: str):
-        for key in ("explained_variance", "clip_fraction"):
-            self.series[key].append(float(training_td.get(key).mean()))
 
 
 def reference_runs(known: GainGainClass, proximity: Optional[GainGainClass], settings: Settings) -> Dict[str, dict]:

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from benchmarl_gaingain.experiments import lqr
 from benchmarl_gaingain.output_files import claim_output_dir, int_at_least, OutputExistsError, write_json
+from benchmarl_gaingain.training_trace import TrainingTrace
 from benchmarl_gaingain.versions import package_versions
 
 VARIANTS: Dict[str, dict] = {
@@ -122,7 +123,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
             seconds_per_iteration=wall / settings.rl_iterations,
         ))
         curves[name] = dict(iterations=run.iterations, costs=run.costs,
-                            **{key: run.details[key] for key in lqr.TrainingTrace.SERIES})
+                            **{key: run.details[key] for key in TrainingTrace.SERIES})
         # after every variant: a stopped sweep keeps what it did
         lqr.write_csv(out / f"{stem}.csv", rows)
         write_json(out / f"{stem}.json", dict(

@@ -102,6 +102,7 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
     task_instance,
     time_to_go,
 )
+from benchmarl_gaingain.training_trace import TrainingTrace
 from benchmarl_gaingain.versions import package_versions
 
 TRAINING_AGENTS = 7
@@ -409,14 +410,21 @@ def train(
     settings: Settings, folder: str, n_agents: int = TRAINING_AGENTS
 ) -> tuple[Experiment, IterationEvaluator]:
     """Trains attention_gain with MAPPO on random instances of ``settings.game`` with
-    ``n_agents`` robots, scoring it on the evaluation instances after every iteration."""
+    ``n_agents`` robots, scoring it on the evaluation instances after every iteration. Each
+    evaluator row after iteration i also holds the TrainingTrace of that iteration (its batch's
+    exploration scale and sampled reward, the critic's explained variance, PPO's clipped
+    fraction); NaN before training."""
     training_task = UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_task(game_config(settings, n_agents))
     evaluator = IterationEvaluator(
         navigation_task(training_task.config, n_agents, evaluation_seeds(settings.evaluation_instances)),
         settings.envs * training_task.config["max_steps"],
     )
-    experiment = mappo_experiment(settings, training_task, folder, [evaluator])
+    trace = TrainingTrace()
+    experiment = mappo_experiment(settings, training_task, folder, [evaluator, trace])
     experiment.run()
+    for row in evaluator.rows:
+        trained = row["iteration"] - 1  # the iteration whose training the row scores
+        row.update({key: values[trained] if trained >= 0 else math.nan for key, values in trace.series.items()})
     return experiment, evaluator
 
 
