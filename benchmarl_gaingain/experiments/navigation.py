@@ -596,6 +596,9 @@ SWEEP_VARIANTS = {
     "comm_radius_0.5": dict(comm_radius=0.5),
     "comm_radius_1.0": dict(comm_radius=1.0),
     "comm_radius_2.0": dict(comm_radius=2.0),
+    # compare's settings with the scale held at 0.1: in compare the learned scale grows from 0.12
+    # to 0.20 over iterations 23-40 while the cost climbs back (sweep_trace_40)
+    "fixed_scale_0.1": dict(learn_scale=False),
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
