@@ -49,7 +49,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from benchmarl_gaingain.baselines.dp_ilqr import ILQRSettings, NavigationProblem, dp_ilqr, ilqr, unicycle_step
+from benchmarl_gaingain.baselines.dp_ilqr import (
+    ILQRSettings,
+    NavigationProblem,
+    dp_ilqr,
+    ilqr,
+    unicycle_jacobians,
+    unicycle_step,
+)
 from benchmarl_gaingain.experiments.navigation import (
     EVALUATION_SEED_OFFSET,
     FULL,
@@ -73,17 +80,6 @@ except ImportError:  # the module docstring says how to install it
     dpilqr = None
 
 
-def euler_unicycle_jacobians(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """A = d x(k+1) / d x(k) and B = d x(k+1) / d u(k) of ``dp_ilqr.unicycle_step`` at state x."""
-    v, theta = x[2], x[3]
-    A = np.eye(4)
-    A[0, 2], A[0, 3] = dt * np.cos(theta), -dt * v * np.sin(theta)
-    A[1, 2], A[1, 3] = dt * np.sin(theta), dt * v * np.cos(theta)
-    B = np.zeros((4, 2))
-    B[2, 0] = B[3, 1] = dt
-    return A, B
-
-
 def euler_unicycle_model(dt: float):
     """The project's unicycle (explicit Euler, ``dp_ilqr.unicycle_step``) as a dpilqr model."""
 
@@ -95,7 +91,8 @@ def euler_unicycle_model(dt: float):
             return unicycle_step(np.asarray(x, dtype=float), np.asarray(u, dtype=float), self.dt)
 
         def linearize(self, x, u):
-            return euler_unicycle_jacobians(np.asarray(x, dtype=float), self.dt)
+            A, B = unicycle_jacobians(torch.as_tensor(np.asarray(x, dtype=float)), self.dt)
+            return A.numpy(), B.numpy()
 
     return EulerUnicycle()
 

@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -13,6 +14,7 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
     PAPER_MIN_SEPARATION,
     random_instance,
     trajectory_metrics,
+    unicycle_jacobians,
     unicycle_step,
 )
 
@@ -210,3 +212,14 @@ def test_dp_ilqr_matches_centralized_on_seven_robots(beta, penetration_tolerance
     assert distributed.potential <= 1.01 * centralized.cost
     assert metrics.min_distance >= problem.d_prox - penetration_tolerance
     assert metrics.all_reached
+
+
+def test_unicycle_jacobians_are_those_of_the_unicycle_step():
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        x = torch.randn(4, generator=generator, dtype=torch.float64)
+        u = torch.randn(2, generator=generator, dtype=torch.float64)
+        A, B = torch.autograd.functional.jacobian(lambda x, u: unicycle_step(x, u, 0.05), (x, u))
+        A_derived, B_derived = unicycle_jacobians(x, 0.05)
+        np.testing.assert_allclose(A_derived.numpy(), A.numpy(), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(B_derived.numpy(), B.numpy(), rtol=0, atol=1e-15)

@@ -46,6 +46,20 @@ CONTROL_DIM = 2
 _GOAL_STATE_WEIGHTS = (1.0, 1.0, 1.0, 0.0)
 
 
+def unicycle_jacobians(x: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Jacobians of ``unicycle_step`` at states x [..., 4]: A = d x(k+1) / d x(k) [..., 4, 4] and
+    B = d x(k+1) / d u(k) [..., 4, 2] (B does not depend on the state)."""
+    v, theta = x[..., 2], x[..., 3]
+    A = torch.eye(STATE_DIM, dtype=x.dtype).repeat(*x.shape[:-1], 1, 1)
+    A[..., 0, 2] = dt * torch.cos(theta)
+    A[..., 0, 3] = -dt * v * torch.sin(theta)
+    A[..., 1, 2] = dt * torch.sin(theta)
+    A[..., 1, 3] = dt * v * torch.cos(theta)
+    B = torch.zeros(*x.shape[:-1], STATE_DIM, CONTROL_DIM, dtype=x.dtype)
+    B[..., 2, 0] = B[..., 3, 1] = dt
+    return A, B
+
+
 def _goal_weight(scale: float) -> torch.Tensor:
     return scale * torch.diag(torch.tensor(_GOAL_STATE_WEIGHTS, dtype=DTYPE))
 
@@ -144,18 +158,8 @@ class NavigationProblem:
 
         The joint state stacks the robots' states, robot-major.
         """
-        steps, n = us.shape[0], self.n_agents
-        v, theta = xs[:-1, :, 2], xs[:-1, :, 3]
-        local_a = torch.eye(STATE_DIM, dtype=DTYPE).repeat(steps, n, 1, 1)
-        local_a[..., 0, 2] = self.dt * torch.cos(theta)
-        local_a[..., 0, 3] = -self.dt * v * torch.sin(theta)
-        local_a[..., 1, 2] = self.dt * torch.sin(theta)
-        local_a[..., 1, 3] = self.dt * v * torch.cos(theta)
-        local_b = torch.zeros(STATE_DIM, CONTROL_DIM, dtype=DTYPE)
-        local_b[2, 0] = local_b[3, 1] = self.dt
-        A = _block_diagonal(local_a)
-        B = _block_diagonal(local_b.expand(steps, n, STATE_DIM, CONTROL_DIM))
-        return A, B
+        local_a, local_b = unicycle_jacobians(xs[:-1], self.dt)
+        return _block_diagonal(local_a), _block_diagonal(local_b)
 
     def quadratize(
         self, xs: torch.Tensor, us: torch.Tensor
