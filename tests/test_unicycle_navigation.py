@@ -295,3 +295,19 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
     for name in ("comparison.json", "scalability.json"):
         record = strict_json((results / name).read_text())
         assert record["command"] == "test" and record["seed"] == 0 and record["versions"]["vmas"]
+
+
+@pytest.mark.parametrize("final_fraction, expected", [(1.0, (1e-3, 1e-3, 1e-3)), (0.1, (1e-3, 5.5e-4, 1e-4))])
+def test_settings_lr_final_fraction_decays_the_experiments_learning_rate(registered, tmp_path, final_fraction, expected):
+    """Settings.lr_final_fraction reaches the optimizers of navigation's MAPPO run: linear over its
+    iterations from lr to that fraction of it; 1.0 keeps BenchMARL's constant rate."""
+    from test_lr_schedule import LrRecorder
+
+    settings = replace(navigation.FULL, iterations=3, envs=2, epochs=1, minibatch_size=100, lr=1e-3,
+                       lr_final_fraction=final_fraction)
+    task = navigation.UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_task(navigation.game_config(settings, n_agents=2))
+    recorder = LrRecorder()
+    navigation.mappo_experiment(settings, task, str(tmp_path), [recorder]).run()
+    steps_per_iteration = len(recorder.rates) // 3
+    per_iteration = [recorder.rates[i * steps_per_iteration] for i in range(3)]
+    assert per_iteration == [[pytest.approx(rate)] for rate in expected]

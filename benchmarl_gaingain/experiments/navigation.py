@@ -86,6 +86,7 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
     trajectory_metrics,
     unicycle_step,
 )
+from benchmarl_gaingain.lr_schedule import LinearLrDecay
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
@@ -140,6 +141,9 @@ class Settings:
     # iterations, and 3e-4 with the scale 0.1 was the one variant that descended throughout
     # (results/navigation/paper/README.md, the sweeps).
     lr: float = 3e-4
+    # MAPPO's learning rate at the last iteration, as a fraction of lr (linear decay over the
+    # run's iterations, lr_schedule.LinearLrDecay); 1.0 keeps it constant, BenchMARL's way.
+    lr_final_fraction: float = 1.0
     # Initial std of the actions before the tanh squashing (BenchMARL's default is 1.0): on 2-robot
     # grid games, 1.0 gave no improvement in 30k frames, 0.3 a third of the initial cost in 54k
     # frames; 0.1 with lr 3e-4 on the paper game (above).
@@ -382,6 +386,9 @@ def mappo_experiment(
     algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
     model = AttentionGainConfig.get_from_yaml()
     model.learn_scale = settings.learn_scale
+    schedule = []
+    if settings.lr_final_fraction != 1.0:
+        schedule.append(LinearLrDecay(settings.iterations, settings.lr_final_fraction))
     return Experiment(
         task=task,
         algorithm_config=algorithm,
@@ -389,7 +396,7 @@ def mappo_experiment(
         critic_model_config=MlpConfig.get_from_yaml(),
         seed=settings.seed,
         config=experiment_config(settings, folder, task.config["max_steps"]),
-        callbacks=list(callbacks),
+        callbacks=[*callbacks, *schedule],
     )
 
 
@@ -599,6 +606,11 @@ SWEEP_VARIANTS = {
     # compare's settings with the scale held at 0.1: in compare the learned scale grows from 0.12
     # to 0.20 over iterations 23-40 while the cost climbs back (sweep_trace_40)
     "fixed_scale_0.1": dict(learn_scale=False),
+    # compare's settings with smaller steps late in training: with the scale held, PPO's clipped
+    # fraction still jumps to 10% at iteration 23 and the sampled reward falls after it
+    # (sweep_fixed_scale_60), the signature of steps too large for the advantages' noise.
+    "lr_decay_0.1": dict(lr_final_fraction=0.1),
+    "lr_1e-4": dict(lr=1e-4),
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
