@@ -311,3 +311,12 @@ def test_settings_lr_final_fraction_decays_the_experiments_learning_rate(registe
     steps_per_iteration = len(recorder.rates) // 3
     per_iteration = [recorder.rates[i * steps_per_iteration] for i in range(3)]
     assert per_iteration == [[pytest.approx(rate)] for rate in expected]
+
+
+@pytest.mark.parametrize("lmbda", [0.9, 1.0])
+def test_settings_lmbda_is_the_advantage_estimators(registered, tmp_path, lmbda):
+    settings = replace(navigation.FULL, iterations=1, envs=2, lmbda=lmbda)
+    task = navigation.UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_task(navigation.game_config(settings, n_agents=2))
+    experiment = navigation.mappo_experiment(settings, task, str(tmp_path))
+    estimator = experiment.losses[GROUP].value_estimator
+    assert (estimator.lmbda.item(), estimator.gamma.item()) == pytest.approx((lmbda, settings.gamma))

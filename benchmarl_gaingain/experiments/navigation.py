@@ -133,6 +133,9 @@ class Settings:
     observe_time: bool = True
     # BenchMARL's default 0.99 discounts the terminal term (100 M at step 100) by 0.37.
     gamma: float = 1.0
+    # GAE's lambda (BenchMARL's default 0.9): the terminal cost at step K reaches the advantage of
+    # the action at step k only through lambda^(K - k) and the critic's values before it.
+    lmbda: float = 0.9
     iterations: int = 100  # the paper's 100 training iterations
     envs: int = 60  # frames per iteration = envs * K: every env plays one whole game
     epochs: int = 5  # PPO passes over each iteration's frames
@@ -383,6 +386,7 @@ def mappo_experiment(
     algorithm = MappoConfig.get_from_yaml()
     # Every robot has its own cost: BenchMARL's shared MAPPO critic gives the whole group one value.
     algorithm.share_param_critic = False
+    algorithm.lmbda = settings.lmbda
     algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
     model = AttentionGainConfig.get_from_yaml()
     model.learn_scale = settings.learn_scale
@@ -611,6 +615,10 @@ SWEEP_VARIANTS = {
     # (sweep_fixed_scale_60), the signature of steps too large for the advantages' noise.
     "lr_decay_0.1": dict(lr_final_fraction=0.1),
     "lr_1e-4": dict(lr=1e-4),
+    # compare's settings with longer credit for the terminal cost (the critic explains 0.99 of its
+    # targets, dominated by the time to go, which does not make its differences between states right)
+    "lmbda_0.97": dict(lmbda=0.97),
+    "lmbda_1.0": dict(lmbda=1.0),
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
