@@ -133,9 +133,12 @@ class Settings:
     observe_time: bool = True
     # BenchMARL's default 0.99 discounts the terminal term (100 M at step 100) by 0.37.
     gamma: float = 1.0
-    # GAE's lambda (BenchMARL's default 0.9): the terminal cost at step K reaches the advantage of
-    # the action at step k only through lambda^(K - k) and the critic's values before it.
-    lmbda: float = 0.9
+    # GAE's lambda. BenchMARL's 0.9 lets the terminal cost at step K reach the advantage of the
+    # action at step k only through lambda^(K - k) and the critic's values: on the paper game every
+    # 0.9 run climbed back after 23 iterations, even with the lr decayed 10x, while 0.97 and 1.0
+    # (Monte-Carlo returns, no bias from the critic) descend at every iteration to 48.8 and 45.2
+    # at 60 against 90.6 (results/navigation/paper/README.md, sweep_lmbda_60).
+    lmbda: float = 1.0
     iterations: int = 100  # the paper's 100 training iterations
     envs: int = 60  # frames per iteration = envs * K: every env plays one whole game
     epochs: int = 5  # PPO passes over each iteration's frames
@@ -585,40 +588,47 @@ def _gaps(rows: Sequence[dict], reference: dict) -> dict[str, float]:
 
 
 # The sweep's variants (names say what they set; the rest is ``Settings``), in the order they
-# were run on the paper game. The world-frame ones each change one thing from the one before:
-# every one improved on standing still by at most 20% in 20 iterations and most climbed back
-# after 8-15; the learned scale grew throughout (the policy's entropy from 0.18 to 0.78 in 16
-# iterations of world_gamma_1_time), hence the fixed-scale ones; then the body frame.
-WORLD = {"observation_frame": "world"}
+# were run on the paper game. Each pins the settings it ran with where Settings' defaults have
+# changed since (FIRST_SWEEPS, COMPARE_2026_12_22), so that its command reproduces its files.
+# The world-frame ones each change one thing from the one before: every one improved on standing
+# still by at most 20% in 20 iterations and most climbed back after 8-15; the learned scale grew
+# throughout (the policy's entropy from 0.18 to 0.78 in 16 iterations of world_gamma_1_time),
+# hence the fixed-scale ones; then the body frame.
+FIRST_SWEEPS = {"lr": 1e-3, "exploration_scale": 0.3, "lmbda": 0.9}
+WORLD = {**FIRST_SWEEPS, "observation_frame": "world"}
+BODY = {**FIRST_SWEEPS, "observation_frame": "body"}
+# compare's settings as chosen from the first sweeps, before lambda was (BenchMARL's 0.9)
+COMPARE_2026_12_22 = {"lmbda": 0.9}
 SWEEP_VARIANTS = {
-    "world_gamma_0.99": dict(**WORLD, gamma=0.99, observe_time=False),
-    "world_gamma_1": dict(**WORLD, gamma=1.0, observe_time=False),
-    "world_gamma_1_time": dict(**WORLD, gamma=1.0, observe_time=True),
-    "world_gamma_1_time_scale_0.1": dict(**WORLD, gamma=1.0, observe_time=True, exploration_scale=0.1),
-    "world_gamma_1_time_lr_3e-4": dict(**WORLD, gamma=1.0, observe_time=True, lr=3e-4),
-    "world_gamma_1_time_scale_0.1_lr_3e-4": dict(**WORLD, gamma=1.0, observe_time=True, exploration_scale=0.1, lr=3e-4),
-    "world_gamma_1_time_fixed_scale_0.3": dict(**WORLD, gamma=1.0, observe_time=True, learn_scale=False),
-    "world_gamma_1_time_fixed_scale_0.1": dict(
-        **WORLD, gamma=1.0, observe_time=True, exploration_scale=0.1, learn_scale=False
-    ),
-    "body_gamma_1_time": dict(observation_frame="body", gamma=1.0, observe_time=True),
-    "body_gamma_0.99": dict(observation_frame="body", gamma=0.99, observe_time=False),
-    # compare's settings (Settings) with the communication radius at d_prox (the paper's) and above
-    "comm_radius_0.5": dict(comm_radius=0.5),
-    "comm_radius_1.0": dict(comm_radius=1.0),
-    "comm_radius_2.0": dict(comm_radius=2.0),
+    "world_gamma_0.99": {**WORLD, "gamma": 0.99, "observe_time": False},
+    "world_gamma_1": {**WORLD, "gamma": 1.0, "observe_time": False},
+    "world_gamma_1_time": {**WORLD, "gamma": 1.0, "observe_time": True},
+    "world_gamma_1_time_scale_0.1": {**WORLD, "gamma": 1.0, "observe_time": True, "exploration_scale": 0.1},
+    "world_gamma_1_time_lr_3e-4": {**WORLD, "gamma": 1.0, "observe_time": True, "lr": 3e-4},
+    "world_gamma_1_time_scale_0.1_lr_3e-4": {
+        **WORLD, "gamma": 1.0, "observe_time": True, "exploration_scale": 0.1, "lr": 3e-4
+    },
+    "world_gamma_1_time_fixed_scale_0.3": {**WORLD, "gamma": 1.0, "observe_time": True, "learn_scale": False},
+    "world_gamma_1_time_fixed_scale_0.1": {
+        **WORLD, "gamma": 1.0, "observe_time": True, "exploration_scale": 0.1, "learn_scale": False
+    },
+    "body_gamma_1_time": {**BODY, "gamma": 1.0, "observe_time": True},
+    "body_gamma_0.99": {**BODY, "gamma": 0.99, "observe_time": False},
+    # compare's settings with the communication radius at d_prox (the paper's) and above
+    "comm_radius_0.5": {**COMPARE_2026_12_22, "comm_radius": 0.5},
+    "comm_radius_1.0": {**COMPARE_2026_12_22, "comm_radius": 1.0},
+    "comm_radius_2.0": {**COMPARE_2026_12_22, "comm_radius": 2.0},
     # compare's settings with the scale held at 0.1: in compare the learned scale grows from 0.12
     # to 0.20 over iterations 23-40 while the cost climbs back (sweep_trace_40)
-    "fixed_scale_0.1": dict(learn_scale=False),
+    "fixed_scale_0.1": {**COMPARE_2026_12_22, "learn_scale": False},
     # compare's settings with smaller steps late in training: with the scale held, PPO's clipped
     # fraction still jumps to 10% at iteration 23 and the sampled reward falls after it
     # (sweep_fixed_scale_60), the signature of steps too large for the advantages' noise.
-    "lr_decay_0.1": dict(lr_final_fraction=0.1),
-    "lr_1e-4": dict(lr=1e-4),
-    # compare's settings with longer credit for the terminal cost (the critic explains 0.99 of its
-    # targets, dominated by the time to go, which does not make its differences between states right)
-    "lmbda_0.97": dict(lmbda=0.97),
-    "lmbda_1.0": dict(lmbda=1.0),
+    "lr_decay_0.1": {**COMPARE_2026_12_22, "lr_final_fraction": 0.1},
+    "lr_1e-4": {**COMPARE_2026_12_22, "lr": 1e-4},
+    # compare's settings with longer credit for the terminal cost; 1.0 is the default since
+    "lmbda_0.97": {"lmbda": 0.97},
+    "lmbda_1.0": {"lmbda": 1.0},
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
