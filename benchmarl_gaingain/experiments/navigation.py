@@ -13,7 +13,7 @@ results/navigation/<game>/ and policies/navigation/<game>/.
 ``compare`` (Figs. dp_ilqr_example and dp_ilqr_animation): trains attention_gain with MAPPO
 (BenchMARL's Experiment API; MLP critic of the global state, one value per robot) on random
 instances of the 7-robot game: model-free, one policy for every instance. Deviations from
-BenchMARL's defaults, for the reasons in ``Settings``: gamma = 1, the time to go observed, an
+BenchMARL's defaults, for the reasons in ``Settings``: gamma = 1, GAE lambda = 1, the time to go observed, an
 exploration scale of 0.1 and lr 3e-4. Before training and after every iteration, the deterministic policy
 plays a fixed set of evaluation instances (one batched env). DP-iLQR solves the same instances
 with a budget of t iLQR iterations per sub-problem, t = 1, 2, ... (tolerance 1e-6): its cost
