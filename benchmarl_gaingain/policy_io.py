@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import pickle
+import shutil
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -188,11 +189,35 @@ def read_checkpoint(path: Path) -> Dict[str, Any]:
 
 def reload_checkpoint(path: Path) -> Experiment:
     """The experiment of a BenchMARL checkpoint, reloaded by BenchMARL once our own read
-    (:func:`read_checkpoint`) has found it a readable checkpoint."""
+    (:func:`read_checkpoint`) has found it a readable checkpoint.
+
+    BenchMARL rebuilds a reloaded experiment in the run's own folder (or in the run's
+    ``save_folder``), rewriting its config.pkl and its logger's hparams (with ``restore_file``
+    set to the checkpoint). So that reading a run leaves it as it was, the reload here runs on a
+    mirror of it in a temporary folder, with ``save_folder`` unset: the checkpoint linked, and
+    the configs BenchMARL reads beside it (the hydra folder at most three levels up, as BenchMARL
+    looks for it, or else the run's config.pkl) copied."""
     from benchmarl.hydra_config import reload_experiment_from_file
+    from omegaconf import OmegaConf
 
     read_checkpoint(path)
-    return reload_experiment_from_file(str(path))
+    path = Path(path).resolve()
+    hydra = next((folder / ".hydra" for folder in path.parents[:3] if (folder / ".hydra").is_dir()), None)
+    with tempfile.TemporaryDirectory(prefix="benchmarl_gaingain_reload_") as scratch:
+        # Two levels below the scratch folder: BenchMARL saves into the checkpoint's third parent.
+        mirror_root = Path(scratch) / "mirror" / "run"
+        run_root = hydra.parent if hydra is not None else path.parents[1]
+        mirror = mirror_root / path.relative_to(run_root)
+        mirror.parent.mkdir(parents=True)
+        mirror.symlink_to(path)
+        if hydra is None:
+            shutil.copy(run_root / "config.pkl", mirror_root / "config.pkl")
+            return Experiment.reload_from_file(str(mirror), experiment_patch={"save_folder": None})
+        shutil.copytree(hydra, mirror_root / ".hydra")
+        config = OmegaConf.load(mirror_root / ".hydra" / "config.yaml")
+        config.experiment.save_folder = None
+        OmegaConf.save(config, mirror_root / ".hydra" / "config.yaml")
+        return reload_experiment_from_file(str(mirror))
 
 
 @dataclass
@@ -346,11 +371,9 @@ def _policy_file_meta(path: Path, payload: Dict[str, Any], group: Optional[str])
 
 def _checkpoint_meta(path: Path, group: Optional[str]) -> Dict[str, Any]:
     """The policy file's entries of a checkpoint that :func:`read_policy_or_checkpoint` has read."""
-    from benchmarl.hydra_config import reload_experiment_from_file
-
     if group is None:
         raise ValueError(f"{path} is a BenchMARL checkpoint: name the group to load")
-    experiment = reload_experiment_from_file(str(path))
+    experiment = reload_checkpoint(path)
     if group not in experiment.group_policies:
         raise ValueError(f"{path}: no group {group!r} (groups: {sorted(experiment.group_policies)})")
     return {

@@ -151,3 +151,19 @@ def test_meaningless_options_are_refused_by_the_command_line(monkeypatch, capsys
     with pytest.raises(SystemExit):
         export_policies.main()
     assert f"argument {option}: {message}" in capsys.readouterr().err
+
+
+def test_exporting_a_run_leaves_its_folder_as_it_was(runs, tmp_path):
+    """BenchMARL's reload rewrites the run's config.pkl and hparams in the run's (save) folder;
+    export_policies reloads a mirror of it instead."""
+    root = tmp_path / "runs"
+    run = shutil.copytree(runs["tag"][1], root / runs["tag"][1].name)
+    saved_to = runs["tag"][0]  # the run's save_folder, in its config.pkl
+
+    def contents():
+        return {path: path.read_bytes() for folder in (root, saved_to) for path in sorted(folder.rglob("*")) if path.is_file()}
+
+    before = contents()
+    export_runs([root], tmp_path / "policies")
+    load_group_policy(run / "checkpoints" / "checkpoint_100.pt", group="agent")
+    assert contents() == before
