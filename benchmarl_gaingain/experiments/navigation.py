@@ -597,7 +597,7 @@ def _gaps(rows: Sequence[dict], reference: dict) -> dict[str, float]:
 FIRST_SWEEPS = {"lr": 1e-3, "exploration_scale": 0.3, "lmbda": 0.9}
 WORLD = {**FIRST_SWEEPS, "observation_frame": "world"}
 BODY = {**FIRST_SWEEPS, "observation_frame": "body"}
-# compare's settings as chosen from the first sweeps, before lambda was (BenchMARL's 0.9)
+# compare's settings as chosen from the first sweeps, at BenchMARL's lambda 0.9 (raised to 1 since)
 COMPARE_2026_12_22 = {"lmbda": 0.9}
 SWEEP_VARIANTS = {
     "world_gamma_0.99": {**WORLD, "gamma": 0.99, "observe_time": False},
