@@ -32,3 +32,9 @@ class LinearLrDecay(Callback):
             for optimizer in optimizers.values():
                 for group in optimizer.param_groups:
                     group["lr"] = lr
+
+
+def lr_decay_callbacks(iterations: int, final_fraction: float) -> list[Callback]:
+    """The callbacks an experiment adds for ``final_fraction``: none at 1.0 (BenchMARL's constant
+    rate, so such runs stay bit-identical to plain BenchMARL), else one ``LinearLrDecay``."""
+    return [] if final_fraction == 1.0 else [LinearLrDecay(iterations, final_fraction)]

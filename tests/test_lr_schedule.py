@@ -7,7 +7,7 @@ from benchmarl.environments import VmasTask
 from benchmarl.experiment import Callback, Experiment
 from benchmarl.models import MlpConfig
 
-from benchmarl_gaingain.lr_schedule import LinearLrDecay
+from benchmarl_gaingain.lr_schedule import LinearLrDecay, lr_decay_callbacks
 from benchmarl_gaingain.models import AttentionGainConfig
 from test_plugin import tiny_experiment_config
 
@@ -55,3 +55,12 @@ def test_bad_arguments_name_the_value(iterations, final_fraction, message):
     with pytest.raises(ValueError, match=message):
         LinearLrDecay(iterations, final_fraction)
 
+
+
+def test_experiments_add_a_schedule_only_when_the_rate_decays():
+    assert lr_decay_callbacks(10, 1.0) == []
+    (decay,) = lr_decay_callbacks(10, 0.25)
+    assert isinstance(decay, LinearLrDecay)
+    assert (decay.iterations, decay.final_fraction) == (10, 0.25)
+    with pytest.raises(ValueError, match="final_fraction=0.0"):
+        lr_decay_callbacks(10, 0.0)

@@ -101,7 +101,7 @@ from benchmarl_gaingain.experiments.lqr_model_based import (
     sample_episodes,
     time_varying_linear_policy,
 )
-from benchmarl_gaingain.lr_schedule import LinearLrDecay
+from benchmarl_gaingain.lr_schedule import lr_decay_callbacks
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
@@ -433,9 +433,7 @@ def mappo_experiment(
 def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> MethodRun:
     curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, task.config["max_steps"])
     trace = TrainingTrace()
-    callbacks = [curve, trace]
-    if settings.lr_final_fraction != 1.0:
-        callbacks.append(LinearLrDecay(settings.rl_iterations, settings.lr_final_fraction))
+    callbacks = [curve, trace, *lr_decay_callbacks(settings.rl_iterations, settings.lr_final_fraction)]
     with tempfile.TemporaryDirectory() as save_folder:  # BenchMARL's run folder holds nothing we keep
         mappo_experiment(task, settings, seed, save_folder, callbacks).run()
     return MethodRun(

@@ -86,7 +86,7 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
     trajectory_metrics,
     unicycle_step,
 )
-from benchmarl_gaingain.lr_schedule import LinearLrDecay
+from benchmarl_gaingain.lr_schedule import lr_decay_callbacks
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
@@ -393,9 +393,7 @@ def mappo_experiment(
     algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
     model = AttentionGainConfig.get_from_yaml()
     model.learn_scale = settings.learn_scale
-    schedule = []
-    if settings.lr_final_fraction != 1.0:
-        schedule.append(LinearLrDecay(settings.iterations, settings.lr_final_fraction))
+    schedule = lr_decay_callbacks(settings.iterations, settings.lr_final_fraction)
     return Experiment(
         task=task,
         algorithm_config=algorithm,
