@@ -365,6 +365,8 @@ def test_ours_records_its_exploration_scale_and_can_hold_it_fixed(learn_scale):
         ("--model-based-lr", "-0.001", "--model-based-lr -0.001: expected a learning rate > 0"),
         ("--lr-final-fraction", "0", "--lr-final-fraction 0.0: expected a fraction in (0, 1]"),
         ("--lr-final-fraction", "1.5", "--lr-final-fraction 1.5: expected a fraction in (0, 1]"),
+        ("--lr-decay-from-episode", "100", "--lr-decay-from-episode needs --lr-final-fraction below 1"),
+        ("--lr-decay-from-episode", "-1", "--lr-decay-from-episode: -1: expected an integer of at least 0"),
     ],
 )
 def test_the_experiment_refuses_a_bad_value_by_name_before_claiming_its_folder(flag, value, message, tmp_path, capsys):
@@ -373,4 +375,15 @@ def test_the_experiment_refuses_a_bad_value_by_name_before_claiming_its_folder(f
     with pytest.raises(SystemExit):
         lqr.main([flag, value, "--out", str(tmp_path / "out")])
     assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_decay_must_begin_inside_the_episode_budget(tmp_path, capsys):
+    from benchmarl_gaingain.experiments import lqr
+
+    with pytest.raises(SystemExit):
+        lqr.main(["--episode-budget", "400", "--lr-final-fraction", "0.1", "--lr-decay-from-episode", "400",
+                  "--out", str(tmp_path / "out")])
+    assert "--lr-decay-from-episode 400: expected fewer than the episode budget, 400" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
     assert not (tmp_path / "out").exists()

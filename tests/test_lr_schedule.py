@@ -47,13 +47,25 @@ def test_every_optimizer_follows_the_linear_schedule(tmp_path):
     assert all(len(rates) == 1 for rates in recorder.rates), "actors and critics share the rate"
 
 
+def test_a_constant_phase_then_the_linear_decay():
+    decay = LinearLrDecay(iterations=11, final_fraction=0.5, start_iteration=6)
+    rates = [decay.learning_rate(i, 1.0) for i in range(13)]
+    assert rates == pytest.approx([1.0] * 7 + [0.875, 0.75, 0.625, 0.5, 0.5, 0.5])
+
+
 @pytest.mark.parametrize(
-    "iterations, final_fraction, message",
-    [(0, 0.5, "iterations=0"), (10, 0.0, "final_fraction=0.0"), (10, 1.5, "final_fraction=1.5")],
+    "iterations, final_fraction, start, message",
+    [
+        (0, 0.5, 0, "iterations=0"),
+        (10, 0.0, 0, "final_fraction=0.0"),
+        (10, 1.5, 0, "final_fraction=1.5"),
+        (10, 0.5, 10, r"start_iteration=10: expected an int in \[0, iterations=10\)"),
+        (10, 0.5, -1, "start_iteration=-1"),
+    ],
 )
-def test_bad_arguments_name_the_value(iterations, final_fraction, message):
+def test_bad_arguments_name_the_value(iterations, final_fraction, start, message):
     with pytest.raises(ValueError, match=message):
-        LinearLrDecay(iterations, final_fraction)
+        LinearLrDecay(iterations, final_fraction, start)
 
 
 

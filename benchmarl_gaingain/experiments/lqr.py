@@ -179,6 +179,10 @@ class Settings:
     # MAPPO's learning rate at the last iteration, as a fraction of lr (linear decay,
     # lr_schedule.LinearLrDecay); 1.0 keeps it constant, BenchMARL's way.
     lr_final_fraction: float = 1.0
+    # Training episodes at the constant rate before that decay begins (0: it decays from the
+    # first iteration). The constant-rate curve flattens near 12 000 episodes; a decay from the
+    # start slowed the whole descent (results/lqr/README.md).
+    lr_decay_start_episode: int = 0
     lmbda: float = 0.95
     reward_scale: float = 1000.0
     scale_mapping: str = "biased_softplus_0.005_0.00001"  # initial scale 0.005, floor 1e-5
@@ -433,7 +437,8 @@ def mappo_experiment(
 def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> MethodRun:
     curve = GameCostCurve(settings.rl_eval_every, settings.rl_iterations, task.config["max_steps"])
     trace = TrainingTrace()
-    callbacks = [curve, trace, *lr_decay_callbacks(settings.rl_iterations, settings.lr_final_fraction)]
+    decay_start = settings.lr_decay_start_episode // settings.episodes_per_batch
+    callbacks = [curve, trace, *lr_decay_callbacks(settings.rl_iterations, settings.lr_final_fraction, decay_start)]
     with tempfile.TemporaryDirectory() as save_folder:  # BenchMARL's run folder holds nothing we keep
         mappo_experiment(task, settings, seed, save_folder, callbacks).run()
     return MethodRun(
@@ -619,6 +624,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--proximity-game", choices=[g for g in GAMES if g != "known"], default="proximity")
     parser.add_argument("--episode-budget", type=int_at_least(1), help="training episodes per method, instead of the scale's")
     parser.add_argument("--lr-final-fraction", type=float, help="ours: MAPPO's last learning rate over its first (linear decay; default 1, constant)")
+    parser.add_argument("--lr-decay-from-episode", type=int_at_least(0),
+                        help="ours: training episodes at the constant rate before that decay begins (default 0)")
     parser.add_argument("--gain-layer-width", type=gain_layer_width, default=argparse.SUPPRESS,
                         help="ours: features of the last attention layer, or none (U X = 1, the default)")
     parser.add_argument("--model-based-lr", type=float, help=f"backprop and reinforce: Adam's learning rate; default {SETTINGS['full'].model_based_lr}")
@@ -626,6 +633,11 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     args = parser.parse_args(argv)
     if args.lr_final_fraction is not None and not 0.0 < args.lr_final_fraction <= 1.0:
         parser.error(f"--lr-final-fraction {args.lr_final_fraction}: expected a fraction in (0, 1]")
+    if args.lr_decay_from_episode is not None and (args.lr_final_fraction or 1.0) == 1.0:
+        parser.error("--lr-decay-from-episode needs --lr-final-fraction below 1: the rate is constant without it")
+    budget = args.episode_budget or SETTINGS["quick" if args.quick else "full"].episode_budget
+    if args.lr_decay_from_episode is not None and args.lr_decay_from_episode >= budget:
+        parser.error(f"--lr-decay-from-episode {args.lr_decay_from_episode}: expected fewer than the episode budget, {budget}")
     if args.model_based_lr is not None and not args.model_based_lr > 0:
         parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
     out = args.out or default_out(args.quick)
@@ -643,6 +655,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
     if args.lr_final_fraction is not None:
         settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
+    if args.lr_decay_from_episode is not None:
+        settings = dataclasses.replace(settings, lr_decay_start_episode=args.lr_decay_from_episode)
     if "gain_layer_width" in vars(args):
         settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)
     if args.model_based_lr is not None:
