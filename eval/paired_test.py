@@ -268,54 +268,35 @@ def run_against_random(
     return run_against_baseline(folder, episodes, seed, out, "random", policies, opponents)
 
 
-# The two tie rules in figures: (column prefix, bar colour, legend text).
-RULE_STYLES = (("", "tab:blue", TIE_RULES["decisive"]), ("all_episodes_", "tab:orange", TIE_RULES["all_episodes"]))
-
-
 def plot(table: pd.DataFrame, path: Path, title: str) -> None:
-    roles = list(dict.fromkeys(table["role"]))  # in the order the comparisons ran
-    fig, axes = plt.subplots(1, len(roles), figsize=(5.5 * len(roles), 4.4), sharey=True, squeeze=False)
-    width = 0.4
-    for ax, role in zip(axes[0], roles):
-        part = table[table["role"] == role].reset_index(drop=True)
-        labels = [f"vs {LABELS.get(c, c)}\nopp. {LABELS.get(o, o)}" for c, o in zip(part["challenged"], part["opponent"])]
-        for offset, (prefix, colour, rule) in zip((-width / 2, width / 2), RULE_STYLES):
-            rate = part[f"{prefix}win_rate"]
-            errors = [(rate - part[f"{prefix}ci_low"]).clip(lower=0), (part[f"{prefix}ci_high"] - rate).clip(lower=0)]
-            x = [i + offset for i in range(len(part))]
-            ax.bar(x, rate, width=width, yerr=errors, capsize=3, color=colour, label=rule)
-            for xi, high, rejected in zip(x, part[f"{prefix}ci_high"], part[f"{prefix}rejected"]):
-                if rejected:
-                    ax.text(xi, high + 0.02, "*", ha="center", fontsize=14)
-        ax.axhline(0.5, color="grey", linestyle="--", linewidth=1)
-        ax.set_xticks(range(len(part)), labels, fontsize=8)
-        ax.set_ylim(0, 1.1)
-        ax.set_title(f"ours as {role}")
-    axes[0, 0].set_ylabel("win rate of ours (95% Wilson CI); * p < 0.05")
-    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncol=1, fontsize=7, frameon=False)
-    fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
-    with atomic_path(path) as partial:
-        fig.savefig(partial, dpi=120)
-    plt.close(fig)
+    """Heatmap of ours' win rate per (role, challenged architecture) row and fixed opponent column,
+    each cell with both tie rules and the Wilson interval of the decisive-episodes rate."""
+    plot_grid(table, path, title, ("role", "challenged"), "win rate of ours, ties excluded; * p < 0.05",
+              row_label=lambda role, challenged: f"ours {role}\nvs {LABELS.get(challenged, challenged)}", intervals=True)
 
 
-def cell_labels(table: pd.DataFrame) -> Dict[Tuple[int, int], str]:
-    """"0.83*" over "(0.61)" per (row, column) of the (role, candidate) x opponent grid of a
-    reference table: the win rate with ties excluded, then with ties as non-wins, each starred
-    where it rejects H0; opponents a policy did not meet (with --reference-opponents own, every
-    other architecture's) stay blank."""
+def cell_labels(table: pd.DataFrame, index: Tuple[str, str] = ("role", "candidate"), intervals: bool = False) -> Dict[Tuple[int, int], str]:
+    """"0.83*" over "(0.61)" per (row, column) of the ``index`` x opponent grid of a table: the win
+    rate with ties excluded, then with ties as non-wins, each starred where it rejects H0, and with
+    ``intervals`` the Wilson interval of the first below; opponents a policy did not meet (with
+    --reference-opponents own, every other architecture's) stay blank."""
     def grid(column):
-        return table.pivot_table(index=["role", "candidate"], columns="opponent", values=column, sort=False, dropna=False)
+        return table.pivot_table(index=list(index), columns="opponent", values=column, sort=False, dropna=False)
 
     rates, rejected = grid("win_rate"), grid("rejected")
     all_rates, all_rejected = grid("all_episodes_win_rate"), grid("all_episodes_rejected")
+    lows, highs = (grid("ci_low"), grid("ci_high")) if intervals else (None, None)
     def label(frame, stars, row, column):  # no decisive episode: no decisive rate
         value = frame.iat[row, column]
         return ("n/a" if pd.isna(value) else f"{value:.2f}") + ("*" if stars.iat[row, column] == 1 else "")
 
+    def interval(row, column):
+        low, high = lows.iat[row, column], highs.iat[row, column]
+        return "" if pd.isna(low) else f"\n[{low:.2f}, {high:.2f}]"
+
     return {
         (row, column): f"{label(rates, rejected, row, column)}\n({label(all_rates, all_rejected, row, column)})"
+        + (interval(row, column) if intervals else "")
         for row in range(rates.shape[0])
         for column in range(rates.shape[1])
         if pd.notna(all_rates.iat[row, column])
@@ -324,19 +305,29 @@ def cell_labels(table: pd.DataFrame) -> Dict[Tuple[int, int], str]:
 
 def plot_reference(table: pd.DataFrame, path: Path, title: str) -> None:
     """Win rate of each trained policy (row) over its reference player, per fixed opponent (column)."""
-    rates = table.pivot_table(index=["role", "candidate"], columns="opponent", values="win_rate", sort=False, dropna=False)
-    fig, ax = plt.subplots(figsize=(1.3 * rates.shape[1] + 3.5, 0.6 * rates.shape[0] + 2.2))
+    plot_grid(table, path, title, ("role", "candidate"), "win rate of the trained policy, ties excluded; * p < 0.05",
+              row_label=lambda role, candidate: f"{LABELS.get(candidate, candidate)} {role}", intervals=False)
+
+
+def plot_grid(
+    table: pd.DataFrame, path: Path, title: str, index: Tuple[str, str], colour_label: str, row_label, intervals: bool
+) -> None:
+    """The ``index`` x opponent heatmap of ``table``'s win rates, each cell labelled by ``cell_labels``."""
+    rates = table.pivot_table(index=list(index), columns="opponent", values="win_rate", sort=False, dropna=False)
+    fig, ax = plt.subplots(figsize=(1.4 * rates.shape[1] + 3.8, (0.85 if intervals else 0.6) * rates.shape[0] + 2.2))
     image = ax.imshow(rates.to_numpy(dtype=float), cmap="RdBu", vmin=0, vmax=1, aspect="auto")
-    for (row, column), label in cell_labels(table).items():
-        ax.text(column, row, label, ha="center", va="center", fontsize=8)
+    for (row, column), label in cell_labels(table, index, intervals).items():
+        ax.text(column, row, label, ha="center", va="center", fontsize=7 if intervals else 8)
     ax.set_xticks(range(rates.shape[1]), [f"opp.\n{LABELS.get(c, c)}" for c in rates.columns], fontsize=8)
-    ax.set_yticks(range(rates.shape[0]), [f"{LABELS.get(c, c)} {role}" for role, c in rates.index], fontsize=8)
-    fig.colorbar(image, ax=ax, label="win rate of the trained policy, ties excluded; * p < 0.05")
+    ax.set_yticks(range(rates.shape[0]), [row_label(*key) for key in rates.index], fontsize=8)
+    fig.colorbar(image, ax=ax, label=colour_label)
     ax.set_title(title, fontsize=10)
-    fig.text(
-        0.01, 0.01, f"top: {TIE_RULES['decisive']}\n(bottom): {TIE_RULES['all_episodes']}", fontsize=6, va="bottom"
-    )
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    legend = f"top: {TIE_RULES['decisive']}\n(middle): {TIE_RULES['all_episodes']}" if intervals else (
+        f"top: {TIE_RULES['decisive']}\n(bottom): {TIE_RULES['all_episodes']}")
+    if intervals:
+        legend += "\n[bottom]: Wilson 95% interval of the top rate"
+    fig.text(0.01, 0.01, legend, fontsize=6, va="bottom")
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     with atomic_path(path) as partial:
         fig.savefig(partial, dpi=120)
     plt.close(fig)

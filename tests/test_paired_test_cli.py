@@ -319,3 +319,23 @@ def test_heatmap_cells_of_opponents_a_policy_did_not_meet_stay_blank():
          "all_episodes_win_rate": [0.604, 0.05, 0.0], "all_episodes_rejected": [True, False, False]}
     )
     assert paired_test.cell_labels(table) == {(0, 0): "0.65*\n(0.60*)", (1, 1): "0.07\n(0.05)", (2, 2): "n/a\n(0.00)"}
+
+
+def test_the_main_heatmap_cells_carry_the_wilson_interval_of_the_decisive_rate(tmp_path):
+    paired_test = load_script()
+    # ours against two challengers, one role, two opponents: rows (role, challenged)
+    table = pd.DataFrame(
+        {"role": ["pursuer"] * 4, "challenged": ["mlp", "mlp", "radius_gnn", "radius_gnn"],
+         "opponent": ["attention_gain", "mlp", "attention_gain", "radius_gnn"],
+         "win_rate": [0.581, 0.405, 0.600, float("nan")], "rejected": [True, False, True, False],
+         "ci_low": [0.536, 0.361, 0.556, float("nan")], "ci_high": [0.624, 0.450, 0.644, float("nan")],
+         "all_episodes_win_rate": [0.548, 0.386, 0.568, 0.0], "all_episodes_rejected": [True, False, True, False]}
+    )
+    assert paired_test.cell_labels(table, ("role", "challenged"), intervals=True) == {
+        (0, 0): "0.58*\n(0.55*)\n[0.54, 0.62]",
+        (0, 1): "0.41\n(0.39)\n[0.36, 0.45]",
+        (1, 0): "0.60*\n(0.57*)\n[0.56, 0.64]",
+        (1, 2): "n/a\n(0.00)",
+    }
+    paired_test.plot(table, tmp_path / "paired_tests.png", "ours vs challenged")
+    assert (tmp_path / "paired_tests.png").stat().st_size > 0
