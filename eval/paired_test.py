@@ -322,8 +322,7 @@ def plot_grid(
     ax.set_yticks(range(rates.shape[0]), [row_label(*key) for key in rates.index], fontsize=8)
     fig.colorbar(image, ax=ax, label=colour_label)
     ax.set_title(title, fontsize=10)
-    legend = f"top: {TIE_RULES['decisive']}\n(middle): {TIE_RULES['all_episodes']}" if intervals else (
-        f"top: {TIE_RULES['decisive']}\n(bottom): {TIE_RULES['all_episodes']}")
+    legend = f"top: {TIE_RULES['decisive']}\n({'middle' if intervals else 'bottom'}): {TIE_RULES['all_episodes']}"
     if intervals:
         legend += "\n[bottom]: Wilson 95% interval of the top rate"
     fig.text(0.01, 0.01, legend, fontsize=6, va="bottom")
