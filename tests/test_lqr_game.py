@@ -316,6 +316,19 @@ def test_quick_experiment_writes_its_three_files(tmp_path):
     assert (out / "cost_vs_episodes.png").stat().st_size > 0
 
 
+def test_the_figure_has_a_panel_only_for_the_games_that_were_played(tmp_path):
+    import matplotlib.image
+
+    out = tmp_path / "lqr"
+    subprocess.run(
+        [sys.executable, "-m", "benchmarl_gaingain.experiments.lqr", "--quick", "--methods", "centralized_lqr",
+         "--out", str(out)],
+        check=True, timeout=300, capture_output=True,
+    )
+    height, width = matplotlib.image.imread(out / "cost_vs_episodes.png").shape[:2]
+    assert (width, height) == (900, 720), "one 6 x 4.8 in panel at 150 dpi: the known game's"
+
+
 @pytest.mark.parametrize("width, features", [(None, 1), (8, 8)])
 def test_the_experiment_builds_ours_with_its_gain_layer_width(width, features, tmp_path):
     """Settings.gain_layer_width sets the features of the actor's last attention layer (None:

@@ -552,11 +552,13 @@ def _scored(evaluation: Evaluation, centralized: Optional[np.ndarray], reference
 
 
 def plot(runs: Dict[str, MethodRun], references: Dict[str, dict], path: Path, settings: Settings, proximity_game: str):
-    figure = Figure(figsize=(12, 4.8))
-    axes = dict(zip(("known", "proximity"), figure.subplots(1, 2)))
+    # One panel per game that a method played: a run of known-graph methods only has no proximity panel.
+    games = [game for game in ("known", "proximity") if any(METHODS[name].game == game for name in runs)]
+    figure = Figure(figsize=(6 * len(games), 4.8))
+    axes = dict(zip(games, figure.subplots(1, len(games), squeeze=False)[0]))
     styles = dict(zip([*POLICY_CLASSES, "proximity_oracle"], [":", "-.", "--", (0, (1, 3)), "--"]))
     for name, reference in references.items():
-        if name.endswith("zero_control"):
+        if name.endswith("zero_control") or reference["game"] not in axes:
             continue
         cost = reference["evaluation"].costs.mean()
         axes[reference["game"]].axhline(
@@ -576,11 +578,13 @@ def plot(runs: Dict[str, MethodRun], references: Dict[str, dict], path: Path, se
         ax.set_xlabel("training episodes (the iterate before any update at 1)")
         ax.set_ylabel("game cost")
         ax.legend(fontsize=7)
-    axes["known"].set_title(
-        f"known graph W(k), x(0) in [-0.1, 0.1]; budget {settings.episode_budget} episodes each", fontsize=9
-    )
-    bound = GAMES[proximity_game]["initial_state_bound"]
-    axes["proximity"].set_title(f"proximity graph (|x_i - x_j| < 0.2), x(0) in [-{bound}, {bound}]", fontsize=9)
+    if "known" in axes:
+        axes["known"].set_title(
+            f"known graph W(k), x(0) in [-0.1, 0.1]; budget {settings.episode_budget} episodes each", fontsize=9
+        )
+    if "proximity" in axes:
+        bound = GAMES[proximity_game]["initial_state_bound"]
+        axes["proximity"].set_title(f"proximity graph (|x_i - x_j| < 0.2), x(0) in [-{bound}, {bound}]", fontsize=9)
     figure.suptitle(
         f"Distributed LQR, N = 5, K = 30. Ours and reference lines: mean of {settings.evaluation_episodes} "
         "common evaluation episodes; LQR and zeroth-order curves: exact expectation",
