@@ -1,0 +1,7 @@
+- +sweep=simple_tag_3v3
+- algorithm=mappo
+- model=attention_gain
+- model.relay_teammates=true
+- algorithm.scale_mapping=bounded_sigmoid_1.0_2.0
+- experiment.max_n_frames=1000000
+- experiment.keep_checkpoints_num=2
