@@ -639,11 +639,24 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         parser.error(f"--lr-final-fraction {args.lr_final_fraction}: expected a fraction in (0, 1]")
     if args.lr_decay_from_episode is not None and (args.lr_final_fraction or 1.0) == 1.0:
         parser.error("--lr-decay-from-episode needs --lr-final-fraction below 1: the rate is constant without it")
-    budget = args.episode_budget or SETTINGS["quick" if args.quick else "full"].episode_budget
-    if args.lr_decay_from_episode is not None and args.lr_decay_from_episode >= budget:
-        parser.error(f"--lr-decay-from-episode {args.lr_decay_from_episode}: expected fewer than the episode budget, {budget}")
     if args.model_based_lr is not None and not args.model_based_lr > 0:
         parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
+    settings = SETTINGS["quick" if args.quick else "full"]
+    if args.episode_budget is not None:
+        settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
+    if args.lr_final_fraction is not None:
+        settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
+    if args.lr_decay_from_episode is not None:
+        if args.lr_decay_from_episode >= settings.episode_budget:
+            parser.error(
+                f"--lr-decay-from-episode {args.lr_decay_from_episode}: expected fewer than the episode budget, "
+                f"{settings.episode_budget}"
+            )
+        settings = dataclasses.replace(settings, lr_decay_start_episode=args.lr_decay_from_episode)
+    if "gain_layer_width" in vars(args):
+        settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)
+    if args.model_based_lr is not None:
+        settings = dataclasses.replace(settings, model_based_lr=args.model_based_lr)
     out = args.out or default_out(args.quick)
     try:
         claim_output_dir(out, args.overwrite, OUTPUT_FILES)
@@ -654,17 +667,6 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     # CPU; treating them as zero changes nothing measurable here.
     torch.set_flush_denormal(True)
     started = time.perf_counter()
-    settings = SETTINGS["quick" if args.quick else "full"]
-    if args.episode_budget is not None:
-        settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
-    if args.lr_final_fraction is not None:
-        settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
-    if args.lr_decay_from_episode is not None:
-        settings = dataclasses.replace(settings, lr_decay_start_episode=args.lr_decay_from_episode)
-    if "gain_layer_width" in vars(args):
-        settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)
-    if args.model_based_lr is not None:
-        settings = dataclasses.replace(settings, model_based_lr=args.model_based_lr)
 
     games = {"known": "known", "proximity": args.proximity_game}
     known = lqr_task("known")
