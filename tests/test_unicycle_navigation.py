@@ -297,6 +297,44 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
         assert record["command"] == "test" and record["seed"] == 0 and record["versions"]["vmas"]
 
 
+def test_a_resumed_per_size_run_plays_the_sizes_it_finished_and_trains_the_rest(registered, tmp_path, monkeypatch):
+    settings = navigation.Settings(
+        iterations=1, envs=2, epochs=1, minibatch_size=100, ilqr_budgets=(1,), scalability_agents=(2, 3),
+        scalability_instances=2,
+    )
+    results, policies = tmp_path / "results", tmp_path / "policies"
+    first = navigation.scalability_per_size(replace(settings, scalability_agents=(2,)), results, policies, "first")
+    record = strict_json((policies / "per_size" / "2_robots" / navigation.TRAINING_RECORD).read_text())
+    assert record["command"] == "first" and record["n_agents"] == 2 and record["iterations"] == 1
+    assert [row["iteration"] for row in record["curve"]] == [0, 1]
+    # The policy is scored from its file: the curve's last row is the same policy on the same instances.
+    assert first.normalized_cost_mean.iloc[0] == pytest.approx(record["curve"][-1]["normalized_cost_mean"])
+
+    trained = []
+    real_train = navigation.train
+    monkeypatch.setattr(navigation, "train", lambda s, folder, n: trained.append(n) or real_train(s, folder, n))
+    resumed = navigation.scalability_per_size(settings, tmp_path / "resumed", policies, "second", resume=True)
+    assert trained == [3], "the finished size is played from its file, the other one trained"
+    scored = first.columns.drop("seconds")  # DP-iLQR's solve time is the one column a rerun changes
+    pd.testing.assert_frame_equal(resumed[scored].iloc[:2], first[scored])
+    assert strict_json((tmp_path / "resumed" / "scalability_per_size.json").read_text())["training_seconds"]["2"] == (
+        record["training_seconds"]
+    )
+
+    with pytest.raises(ValueError, match=r"2_robots/training.json was trained with other settings \(iterations: \[1\]"):
+        navigation.scalability_per_size(replace(settings, iterations=2), tmp_path / "other", policies, "x", resume=True)
+    (policies / "per_size" / "2_robots" / navigation.TRAINING_RECORD).unlink()
+    with pytest.raises(FileNotFoundError, match="holds robots.pt but not training.json"):
+        navigation.scalability_per_size(settings, tmp_path / "other", policies, "x", resume=True)
+
+
+@pytest.mark.parametrize("arguments", [["compare", "--resume"], ["scalability-per-size", "--resume", "--overwrite"]])
+def test_resume_is_refused_outside_a_per_size_run_and_with_overwrite(arguments, capsys):
+    with pytest.raises(SystemExit):
+        navigation.main(arguments)
+    assert "--resume is an option of scalability-per-size alone, and not with --overwrite" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("final_fraction, expected", [(1.0, (1e-3, 1e-3, 1e-3)), (0.1, (1e-3, 5.5e-4, 1e-4))])
 def test_settings_lr_final_fraction_decays_the_experiments_learning_rate(registered, tmp_path, final_fraction, expected):
     """Settings.lr_final_fraction reaches the optimizers of navigation's MAPPO run: linear over its

@@ -30,7 +30,9 @@ numbers beside the per-agent cost (their scale; the paper retrains ours per inst
 ``scalability-per-size``: the paper's protocol, labelled so: a policy trained for each team size
 (the same MAPPO settings and iterations as compare's), evaluated on the same instances of that
 size beside DP-iLQR. Writes scalability_per_size.csv/png/json; policies go to
-policies/navigation/<game>/per_size/<N>_robots/robots.pt. (The paper retrains per instance.)
+policies/navigation/<game>/per_size/<N>_robots/robots.pt, each beside its training.json.
+``--resume`` continues a stopped run: the sizes it finished are played, not retrained. (The
+paper retrains per instance.)
 
 ``sweep``: short trainings (``sweep_iterations``) of the variants in SWEEP_VARIANTS (discount,
 time to go, exploration scale), scored like compare's, beside converged DP-iLQR. Writes
@@ -56,6 +58,7 @@ policy) are replaced only with ``--overwrite``.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import shlex
 import sys
@@ -110,6 +113,11 @@ TRAINING_AGENTS = 7
 # DP-iLQR's stopping tolerance (relative cost decrease), that of the authors' baseline script.
 ILQR_TOLERANCE = 1e-6
 EVALUATION_SEED_OFFSET = 1_000_000
+TRAINING_RECORD = "training.json"  # beside each per-size policy: its settings, time and curve
+# Settings that a per-size policy's training and scoring do not read: a resumed run may change them.
+NOT_IN_A_SIZES_TRAINING = frozenset(
+    {"scalability_agents", "ilqr_budgets", "sweep_iterations", "backprop_iterations", "backprop_eval_every", "backprop_lr"}
+)
 RESULTS = Path("results/navigation")
 POLICIES = Path("policies/navigation")
 # What each experiment writes into the results folder (compare also writes <policy dir>/robots.pt).
@@ -727,33 +735,42 @@ def _write_scalability(
     return table
 
 
-def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
-    """Protocol (a): the saved 7-robot policy, unchanged, for every number of robots beside
-    DP-iLQR on the same instances; writes scalability.csv/png/json.
+def saved_policy_plans(
+    policy_file: Path, settings: Settings, n_agents: int, seeds: Sequence[int], scratch: Path
+) -> list[Plan]:
+    """The deterministic plans of the policy saved in ``policy_file``, played by ``n_agents``
+    robots on the instances ``seeds``.
 
     Its parameters do not depend on the number of robots: policy_io rebuilds BenchMARL's policy
     module for the new group size (an experiment that is never run) and loads the state_dict. The
     game must be the policy's own (its task config)."""
+    loaded = load_group_policy(
+        policy_file,
+        group=GROUP,
+        expected_task=TASK_NAME,
+        task_overrides={"n_agents": n_agents, "instance_seeds": list(seeds)},
+        scratch=scratch,
+    )
+    try:
+        if loaded.task_config["game"] != settings.game:
+            raise ValueError(
+                f"{policy_file} plays game {loaded.task_config['game']!r}, expected {settings.game!r} (--game)"
+            )
+        task = loaded.experiment.task
+        return instance_plans(task, policy_actions(loaded.policy, task))
+    finally:
+        loaded.experiment.close()
+
+
+def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
+    """Protocol (a): the saved 7-robot policy, unchanged, for every number of robots beside
+    DP-iLQR on the same instances; writes scalability.csv/png/json."""
     policy_file = policy_dir / f"{GROUP}.pt"
     seeds = evaluation_seeds(settings.scalability_instances)
     rows, panels = [], []
     with tempfile.TemporaryDirectory() as folder:
         for n_agents in tqdm(settings.scalability_agents, desc="robots"):
-            loaded = load_group_policy(
-                policy_file,
-                group=GROUP,
-                expected_task=TASK_NAME,
-                task_overrides={"n_agents": n_agents, "instance_seeds": seeds},
-                scratch=Path(folder),
-            )
-            if loaded.task_config["game"] != settings.game:
-                loaded.experiment.close()
-                raise ValueError(
-                    f"{policy_file} plays game {loaded.task_config['game']!r}, expected {settings.game!r} (--game)"
-                )
-            task = loaded.experiment.task
-            plans = instance_plans(task, policy_actions(loaded.policy, task))
-            loaded.experiment.close()
+            plans = saved_policy_plans(policy_file, settings, n_agents, seeds, Path(folder))
             rows += _size_rows(settings, plans)
             if n_agents != TRAINING_AGENTS:  # Fig. scalability shows the robots it was not trained on
                 panels.append(plans[0])
@@ -764,27 +781,68 @@ def scalability(settings: Settings, results_dir: Path, policy_dir: Path, command
     )
 
 
-def scalability_per_size(settings: Settings, results_dir: Path, policy_dir: Path, command: str) -> pd.DataFrame:
+def scalability_per_size(
+    settings: Settings, results_dir: Path, policy_dir: Path, command: str, resume: bool = False
+) -> pd.DataFrame:
     """Protocol (b), the paper's: a policy trained for each team size (``settings.iterations``
-    MAPPO iterations each, saved as ``<policy_dir>/per_size/<N>_robots/robots.pt``), played on
-    the evaluation instances of that size beside DP-iLQR; writes scalability_per_size.csv/png/json.
-    (The paper trains per instance; here one policy serves every instance of a size.)"""
+    MAPPO iterations each, saved as ``<policy_dir>/per_size/<N>_robots/robots.pt`` with its
+    training record ``training.json``), played on the evaluation instances of that size beside
+    DP-iLQR; writes scalability_per_size.csv/png/json. (The paper trains per instance; here one
+    policy serves every instance of a size.)
+
+    The sizes take hours together, more than a session may have: with ``resume``, a size whose
+    policy and record a stopped run left (with the same settings) is played, not retrained."""
     seeds = evaluation_seeds(settings.scalability_instances)
     per_size = replace(settings, evaluation_instances=settings.scalability_instances)
     rows, panels, policies, seconds = [], [], {}, {}
-    for n_agents in tqdm(settings.scalability_agents, desc="robots"):
-        start = time.perf_counter()
-        with tempfile.TemporaryDirectory() as folder:
-            experiment, evaluator = train(per_size, folder, n_agents)
-        policies[n_agents] = str(export_group_policies(experiment, per_size_dir(policy_dir, n_agents))[GROUP])
-        seconds[n_agents] = time.perf_counter() - start
-        rows += _size_rows(settings, evaluator.plans)
-        panels.append(evaluator.plans[0])
+    with tempfile.TemporaryDirectory() as scratch:
+        for n_agents in tqdm(settings.scalability_agents, desc="robots"):
+            folder = per_size_dir(policy_dir, n_agents)
+            policy_file = folder / f"{GROUP}.pt"
+            if resume and policy_file.exists():
+                seconds[n_agents] = trained_size_record(folder, settings)["training_seconds"]
+            else:
+                start = time.perf_counter()
+                with tempfile.TemporaryDirectory() as training_folder:
+                    experiment, evaluator = train(per_size, training_folder, n_agents)
+                    export_group_policies(experiment, folder)
+                seconds[n_agents] = time.perf_counter() - start
+                _write_json(
+                    folder / TRAINING_RECORD, command, settings, n_agents=n_agents, training_seconds=seconds[n_agents],
+                    frames=experiment.total_frames, iterations=experiment.n_iters_performed, curve=evaluator.rows,
+                )
+            policies[n_agents] = str(policy_file)
+            plans = saved_policy_plans(policy_file, settings, n_agents, seeds, Path(scratch))
+            rows += _size_rows(settings, plans)
+            panels.append(plans[0])
     return _write_scalability(
         rows, panels, "scalability_per_size", results_dir, command, settings,
         protocol=f"a policy trained per team size, {settings.iterations} MAPPO iterations each",
         instance_seeds=seeds, policies=policies, training_seconds=seconds,
     )
+
+
+def trained_size_record(folder: Path, settings: Settings) -> dict:
+    """The training record a per-size run left in ``folder``, checked to belong to ``settings``."""
+    path = folder / TRAINING_RECORD
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{folder} holds {GROUP}.pt but not {TRAINING_RECORD}, so it is not a finished size of a per-size "
+            "run; pass --overwrite instead of --resume to retrain it"
+        )
+    record = json.loads(path.read_text())
+    expected = json.loads(json.dumps(asdict(settings)))
+    differing = sorted(
+        key for key in (expected.keys() | record["settings"].keys()) - NOT_IN_A_SIZES_TRAINING
+        if record["settings"].get(key) != expected.get(key)
+    )
+    if differing:
+        raise ValueError(
+            f"{path} was trained with other settings ({', '.join(differing)}: "
+            f"{[record['settings'].get(key) for key in differing]}, expected {[expected.get(key) for key in differing]}); "
+            "resume only with the stopped run's options, or pass --overwrite to retrain"
+        )
+    return record
 
 
 def per_size_dir(policy_dir: Path, n_agents: int) -> Path:
@@ -816,7 +874,14 @@ def main(argv: Sequence[str]) -> None:
         "--variants", nargs="+", choices=list(SWEEP_VARIANTS), default=list(DEFAULT_SWEEP), help="sweep: the variants"
     )
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="scalability-per-size: play the sizes a stopped run with the same options trained, train the rest",
+    )
     args = parser.parse_args(argv)
+    if args.resume and (args.experiment != "scalability-per-size" or args.overwrite):
+        parser.error("--resume is an option of scalability-per-size alone, and not with --overwrite")
     settings = replace(QUICK if args.quick else FULL, seed=args.seed)
     if args.iterations is not None:
         settings = replace(
@@ -831,7 +896,7 @@ def main(argv: Sequence[str]) -> None:
         claim_output_dir(results_dir, args.overwrite, OUTPUT_FILES[args.experiment])
         if args.experiment == "compare":
             claim_output_dir(policy_dir, args.overwrite, [f"{GROUP}.pt"])
-        if args.experiment == "scalability-per-size":
+        if args.experiment == "scalability-per-size" and not args.resume:
             for n_agents in settings.scalability_agents:
                 claim_output_dir(per_size_dir(policy_dir, n_agents), args.overwrite, [f"{GROUP}.pt"])
     except OutputExistsError as error:
@@ -841,8 +906,10 @@ def main(argv: Sequence[str]) -> None:
         sweep(settings, results_dir, command, args.variants)
     elif args.experiment == "backprop":
         backprop(settings, results_dir, command)
+    elif args.experiment == "scalability-per-size":
+        scalability_per_size(settings, results_dir, policy_dir, command, resume=args.resume)
     else:
-        run = {"compare": compare, "scalability": scalability, "scalability-per-size": scalability_per_size}
+        run = {"compare": compare, "scalability": scalability}
         run[args.experiment](settings, results_dir, policy_dir, command)
 
 
