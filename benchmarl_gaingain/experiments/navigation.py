@@ -635,6 +635,9 @@ SWEEP_VARIANTS = {
     # compare's settings with longer credit for the terminal cost; 1.0 is the default since
     "lmbda_0.97": {"lmbda": 0.97},
     "lmbda_1.0": {"lmbda": 1.0},
+    # compare's settings (lambda 1) with the scale held at 0.1: in compare_300 the learned scale
+    # shrinks from 0.1 to 0.018 while each 50 iterations gain half what the previous 50 did.
+    "fixed_scale_0.1_lmbda_1.0": {"lmbda": 1.0, "learn_scale": False},
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
