@@ -328,6 +328,13 @@ def test_a_resumed_per_size_run_plays_the_sizes_it_finished_and_trains_the_rest(
         navigation.scalability_per_size(settings, tmp_path / "other", policies, "x", resume=True)
 
 
+@pytest.mark.parametrize("name", sorted(navigation.SWEEP_VARIANTS))
+def test_every_sweep_variant_changes_settings_that_exist(name):
+    changes = navigation.SWEEP_VARIANTS[name]
+    variant = replace(navigation.FULL, **changes)  # TypeError on a field Settings does not have
+    assert changes and all(getattr(variant, key) == value for key, value in changes.items())
+
+
 @pytest.mark.parametrize("arguments", [["compare", "--resume"], ["scalability-per-size", "--resume", "--overwrite"]])
 def test_resume_is_refused_outside_a_per_size_run_and_with_overwrite(arguments, capsys):
     with pytest.raises(SystemExit):

@@ -638,6 +638,9 @@ SWEEP_VARIANTS = {
     # compare's settings (lambda 1) with the scale held at 0.1: in compare_300 the learned scale
     # shrinks from 0.1 to 0.018 while each 50 iterations gain half what the previous 50 did.
     "fixed_scale_0.1_lmbda_1.0": {"lmbda": 1.0, "learn_scale": False},
+    # compare's settings (lambda 1) at lr 1e-3: at lambda 0.9 this rate climbed back after a few
+    # iterations (the sweeps above), a bias lambda 1 removed; whether larger steps now descend faster.
+    "lr_1e-3_lmbda_1.0": {"lmbda": 1.0, "lr": 1e-3},
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
