@@ -14,7 +14,7 @@ results/navigation/<game>/ and policies/navigation/<game>/.
 (BenchMARL's Experiment API; MLP critic of the global state, one value per robot) on random
 instances of the 7-robot game: model-free, one policy for every instance. Deviations from
 BenchMARL's defaults, for the reasons in ``Settings``: gamma = 1, GAE lambda = 1, the time to go observed, an
-exploration scale of 0.1 and lr 3e-4. Before training and after every iteration, the deterministic policy
+exploration scale held at 0.1 and lr 3e-4. Before training and after every iteration, the deterministic policy
 plays a fixed set of evaluation instances (one batched env). DP-iLQR solves the same instances
 with a budget of t iLQR iterations per sub-problem, t = 1, 2, ... (tolerance 1e-6): its cost
 after t solver iterations. Writes comparison.csv, comparison.png, trajectories.png and
@@ -163,7 +163,11 @@ class Settings:
     # frames; 0.1 with lr 3e-4 on the paper game (above).
     exploration_scale: float = 0.1
     # false: the exploration scale stays at exploration_scale (AttentionGainConfig.learn_scale).
-    learn_scale: bool = True
+    # Held: PPO's clip bounds each update's move of the actions to about 0.2 scale, and the learned
+    # scale shrank 0.1 -> 0.018 over compare_300 (entropy_coef 0) while each 50 iterations gained
+    # half what the previous 50 did; held at 0.1 the cost at 100 iterations was 29.9 against 39.1,
+    # at 250 22.4 against 32.1 (results/navigation/paper/README.md, sweep_fixed_scale_lmbda_1_250).
+    learn_scale: bool = False
     observation_frame: str = "body"  # the task's (tasks/unicycle_navigation.py)
     # r_comm, who a robot observes: the paper's equals d_prox (0.5 m), so a robot sees another
     # only once inside the disc where the pair cost starts; larger radii let it see contacts coming.
@@ -600,11 +604,14 @@ def _gaps(rows: Sequence[dict], reference: dict) -> dict[str, float]:
 # still by at most 20% in 20 iterations and most climbed back after 8-15; the learned scale grew
 # throughout (the policy's entropy from 0.18 to 0.78 in 16 iterations of world_gamma_1_time),
 # hence the fixed-scale ones; then the body frame.
-FIRST_SWEEPS = {"lr": 1e-3, "exploration_scale": 0.3, "lmbda": 0.9}
+FIRST_SWEEPS = {"lr": 1e-3, "exploration_scale": 0.3, "lmbda": 0.9, "learn_scale": True}
 WORLD = {**FIRST_SWEEPS, "observation_frame": "world"}
 BODY = {**FIRST_SWEEPS, "observation_frame": "body"}
 # compare's settings as chosen from the first sweeps, at BenchMARL's lambda 0.9 (raised to 1 since)
-COMPARE_2026_12_22 = {"lmbda": 0.9}
+# and with the learned scale (held since)
+COMPARE_2026_12_22 = {"lmbda": 0.9, "learn_scale": True}
+# compare's settings at lambda 1, with the learned scale (held since)
+LEARNED_SCALE = {"learn_scale": True}
 SWEEP_VARIANTS = {
     "world_gamma_0.99": {**WORLD, "gamma": 0.99, "observe_time": False},
     "world_gamma_1": {**WORLD, "gamma": 1.0, "observe_time": False},
@@ -633,14 +640,18 @@ SWEEP_VARIANTS = {
     "lr_decay_0.1": {**COMPARE_2026_12_22, "lr_final_fraction": 0.1},
     "lr_1e-4": {**COMPARE_2026_12_22, "lr": 1e-4},
     # compare's settings with longer credit for the terminal cost; 1.0 is the default since
-    "lmbda_0.97": {"lmbda": 0.97},
-    "lmbda_1.0": {"lmbda": 1.0},
+    "lmbda_0.97": {**LEARNED_SCALE, "lmbda": 0.97},
+    "lmbda_1.0": {**LEARNED_SCALE, "lmbda": 1.0},
     # compare's settings (lambda 1) with the scale held at 0.1: in compare_300 the learned scale
     # shrinks from 0.1 to 0.018 while each 50 iterations gain half what the previous 50 did.
     "fixed_scale_0.1_lmbda_1.0": {"lmbda": 1.0, "learn_scale": False},
     # compare's settings (lambda 1) at lr 1e-3: at lambda 0.9 this rate climbed back after a few
     # iterations (the sweeps above), a bias lambda 1 removed; whether larger steps now descend faster.
-    "lr_1e-3_lmbda_1.0": {"lmbda": 1.0, "lr": 1e-3},
+    "lr_1e-3_lmbda_1.0": {**LEARNED_SCALE, "lmbda": 1.0, "lr": 1e-3},
+    # compare's settings (scale held at 0.1 since) with larger or more steps per iteration: held,
+    # the curve still slows after 100 iterations (-14.8, -4.7, -2.1, -0.7 per 50 to 300).
+    "held_scale_lr_1e-3": {"learn_scale": False, "lr": 1e-3},
+    "held_scale_epochs_10": {"learn_scale": False, "epochs": 10},
 }
 DEFAULT_SWEEP = tuple(SWEEP_VARIANTS)[:4]
 
