@@ -105,6 +105,24 @@ def test_potential_counts_each_pair_once(crowded_problem):
     torch.testing.assert_close(problem.potential(xs, us), problem.goal_costs(xs, us).sum() + pair_total / 2)
 
 
+def test_cost_terms_of_robots_standing_still_have_their_closed_forms():
+    """Two robots at rest 0.3 apart (inside d_prox = 0.5), each 1 m east of its goal, no control:
+    each pays e'Me at steps k < K, e'M_K e at K, no effort, and beta (d_prox - 0.3)^2 at each of
+    the K + 1 states; the terms add up to J_i."""
+    x0 = torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.0, 0.3, 0.0, 0.0]], dtype=DTYPE)
+    goals = x0 - torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=DTYPE)
+    problem = NavigationProblem(x0, goals, horizon=3)
+    us = torch.zeros(3, 2, 2, dtype=DTYPE)
+    xs = problem.rollout(us)
+    terms = problem.cost_terms(xs, us)
+    ones = torch.ones(2, dtype=DTYPE)
+    torch.testing.assert_close(terms["running"], 3 * problem.M[0, 0] * ones)
+    torch.testing.assert_close(terms["terminal"], problem.M_terminal[0, 0] * ones)
+    torch.testing.assert_close(terms["effort"], 0 * ones)
+    torch.testing.assert_close(terms["pair"], 4 * problem.beta * (problem.d_prox - 0.3) ** 2 * ones)
+    torch.testing.assert_close(problem.agent_costs(xs, us), sum(terms.values()))
+
+
 @pytest.mark.parametrize("n_agents", [2, 7, 20])
 def test_random_instance_keeps_starts_and_goals_apart(n_agents):
     problem, side = random_instance(n_agents, seed=5)

@@ -272,6 +272,8 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
     for row in table.itertuples():  # the paper's game: L = N for every instance
         assert row.arena_side == row.n_agents
         assert row.per_agent_cost_mean == pytest.approx(row.normalized_cost_mean * row.n_agents**2)
+    terms = table[[f"normalized_{name}_cost_mean" for name in ("running", "terminal", "effort", "pair")]]
+    assert terms.sum(axis=1).to_numpy() == pytest.approx(table.normalized_cost_mean.to_numpy())
     for row in comparison.itertuples():
         assert row.per_agent_cost_mean == pytest.approx(row.normalized_cost_mean * 7**2)
     assert list(per_size.method) == ["attention_gain", "dp_ilqr"] and (per_size.n_agents == 3).all()

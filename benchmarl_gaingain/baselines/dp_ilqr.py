@@ -136,17 +136,25 @@ class NavigationProblem:
         off_diagonal = ~torch.eye(self.n_agents, dtype=torch.bool)
         return (self.beta * penetration.square() * off_diagonal).sum(dim=-3)
 
+    def cost_terms(self, xs: torch.Tensor, us: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Each robot's cost J_i by term, [..., N] each: goal error at steps k < K (running), at
+        step K (terminal), control effort, and pair costs (each pair charged to both robots)."""
+        errors = xs - self.goals
+        return {
+            "running": torch.einsum("...kni,ij,...knj->...n", errors[..., :-1, :, :], self.M, errors[..., :-1, :, :]),
+            "terminal": torch.einsum("...ni,ij,...nj->...n", errors[..., -1, :, :], self.M_terminal, errors[..., -1, :, :]),
+            "effort": torch.einsum("...kni,ij,...knj->...n", us, self.R, us),
+            "pair": self._pair_cost_matrix(xs).sum(dim=-1),
+        }
+
     def goal_costs(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
         """Goal and control terms of each robot's cost, [..., N]."""
-        errors = xs - self.goals
-        running = torch.einsum("...kni,ij,...knj->...n", errors[..., :-1, :, :], self.M, errors[..., :-1, :, :])
-        terminal = torch.einsum("...ni,ij,...nj->...n", errors[..., -1, :, :], self.M_terminal, errors[..., -1, :, :])
-        effort = torch.einsum("...kni,ij,...knj->...n", us, self.R, us)
-        return running + terminal + effort
+        terms = self.cost_terms(xs, us)
+        return terms["running"] + terms["terminal"] + terms["effort"]
 
     def agent_costs(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
         """Individual costs J_i, [..., N]; each pair cost is charged to both robots."""
-        return self.goal_costs(xs, us) + self._pair_cost_matrix(xs).sum(dim=-1)
+        return sum(self.cost_terms(xs, us).values())
 
     def potential(self, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
         """Game potential, [...]; each pair cost is counted once."""

@@ -237,9 +237,13 @@ def scores(plans: Sequence[Plan]) -> dict[str, float]:
     costs = per_agent / np.array([p.side**2 for p in plans])
     metrics = [trajectory_metrics(p.problem, p.xs) for p in plans]
     violations = np.array([m.violations for m in metrics])
+    # normalized_cost_mean by term (they add up to it): where a method's cost comes from
+    terms = [{name: term.mean().item() / p.side**2 for name, term in p.problem.cost_terms(p.xs, p.us).items()}
+             for p in plans]
     return {
         "normalized_cost_mean": costs.mean(),
         "normalized_cost_std": costs.std(),
+        **{f"normalized_{name}_cost_mean": np.mean([t[name] for t in terms]) for name in terms[0]},
         # The authors' normalisation (their scalability_table.py): mean_i J_i, no arena term.
         "per_agent_cost_mean": per_agent.mean(),
         "per_agent_cost_std": per_agent.std(),
