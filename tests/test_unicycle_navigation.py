@@ -268,7 +268,9 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
     seven = table[(table.n_agents == 7) & (table.method == "attention_gain")].iloc[0]
     assert seven.normalized_cost_mean == pytest.approx(final.normalized_cost_mean)
     # DP-iLQR at every size, on the instances ours played; the two scales differ by L^2 = N^2.
-    assert sorted(table.groupby("n_agents").method.apply(sorted).map(tuple).unique()) == [("attention_gain", "dp_ilqr")]
+    assert sorted(table.groupby("n_agents").method.apply(sorted).map(tuple).unique()) == [
+        ("attention_gain", "bounded_plan", "dp_ilqr")
+    ]
     for row in table.itertuples():  # the paper's game: L = N for every instance
         assert row.arena_side == row.n_agents
         assert row.per_agent_cost_mean == pytest.approx(row.normalized_cost_mean * row.n_agents**2)
@@ -276,7 +278,7 @@ def test_experiment_functions_write_their_files(registered, tmp_path):
     assert terms.sum(axis=1).to_numpy() == pytest.approx(table.normalized_cost_mean.to_numpy())
     for row in comparison.itertuples():
         assert row.per_agent_cost_mean == pytest.approx(row.normalized_cost_mean * 7**2)
-    assert list(per_size.method) == ["attention_gain", "dp_ilqr"] and (per_size.n_agents == 3).all()
+    assert list(per_size.method) == ["attention_gain", "dp_ilqr", "bounded_plan"] and (per_size.n_agents == 3).all()
     assert (policies / "per_size" / "3_robots" / f"{GROUP}.pt").is_file()
     assert list(swept.variant.unique()) == ["world_gamma_1", "body_gamma_1_time"]
     assert list(swept.groupby("variant", sort=False).observation_frame.first()) == ["world", "body"]
@@ -317,8 +319,8 @@ def test_a_resumed_per_size_run_plays_the_sizes_it_finished_and_trains_the_rest(
     monkeypatch.setattr(navigation, "train", lambda s, folder, n: trained.append(n) or real_train(s, folder, n))
     resumed = navigation.scalability_per_size(settings, tmp_path / "resumed", policies, "second", resume=True)
     assert trained == [3], "the finished size is played from its file, the other one trained"
-    scored = first.columns.drop("seconds")  # DP-iLQR's solve time is the one column a rerun changes
-    pd.testing.assert_frame_equal(resumed[scored].iloc[:2], first[scored])
+    scored = first.columns.drop("seconds")  # the solvers' times are the one column a rerun changes
+    pd.testing.assert_frame_equal(resumed[scored].iloc[: len(first)], first[scored])
     assert strict_json((tmp_path / "resumed" / "scalability_per_size.json").read_text())["training_seconds"]["2"] == (
         record["training_seconds"]
     )

@@ -81,6 +81,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
+from benchmarl_gaingain.baselines.bounded_plan import bounded_plan
 from benchmarl_gaingain.baselines.dp_ilqr import (
     DTYPE,
     ILQRSettings,
@@ -128,6 +129,8 @@ OUTPUT_FILES = {
     "sweep": ("sweep.csv", "sweep.png", "sweep.json"),
     "backprop": ("backprop.csv", "backprop.png", "backprop.json"),
 }
+# Short names of the methods in printed tables.
+METHOD_LABELS = {"attention_gain": "ours", "dp_ilqr": "DP-iLQR", "bounded_plan": "bounded"}
 # Table scalability of the paper: mean_i J_i (per-agent total cost, no arena term), mean and std
 # over 20 instances, ours trained per instance.
 PAPER_SCALABILITY = {4: (277, 116), 7: (241, 103), 8: (308, 134), 10: (248, 84), 15: (290, 73)}
@@ -338,6 +341,24 @@ def converged_dp_ilqr(settings: Settings, problems: Sequence[tuple[NavigationPro
     return row
 
 
+def solve_bounded_plans(settings: Settings, ilqr_plans: Sequence[Plan]) -> dict:
+    """The bounded planner's result row (baselines.bounded_plan): the best plans within the
+    game's control bounds, ours' bounds, that L-BFGS-B reaches from DP-iLQR's plans clamped to them."""
+    game = GAMES[settings.game]
+    results = [
+        bounded_plan(plan.problem, (game.max_acceleration, game.max_turn_rate), plan.us)
+        for plan in tqdm(ilqr_plans, desc="bounded plan")
+    ]
+    plans = [Plan(plan.problem, plan.side, result.us) for plan, result in zip(ilqr_plans, results)]
+    return {
+        "method": "bounded_plan",
+        "iteration": float(np.mean([result.iterations for result in results])),
+        "seconds": float(np.mean([result.seconds for result in results])),
+        "converged_rate": float(np.mean([result.converged for result in results])),
+        **scores(plans),
+    }
+
+
 def _save(figure: Figure, path: Path) -> None:
     with atomic_path(path) as partial:
         figure.savefig(partial, dpi=120)
@@ -379,7 +400,7 @@ def plot_trajectories(panels: Sequence[tuple[str, Plan]], path: Path) -> None:
     _save(figure, path)
 
 
-def plot_comparison(table: pd.DataFrame, path: Path) -> None:
+def plot_comparison(table: pd.DataFrame, bounded: dict, path: Path) -> None:
     figure = Figure(figsize=(7, 4.5), layout="constrained")
     ax = figure.subplots()
     labels = {"attention_gain": "ours: MAPPO training iterations", "dp_ilqr": "DP-iLQR: solver iterations"}
@@ -388,6 +409,7 @@ def plot_comparison(table: pd.DataFrame, path: Path) -> None:
         mean, std = rows.normalized_cost_mean, rows.normalized_cost_std
         ax.plot(rows.iteration, mean, marker=".", label=label)
         ax.fill_between(rows.iteration, (mean - std).clip(lower=1e-3), mean + std, alpha=0.2)
+    ax.axhline(bounded["normalized_cost_mean"], color="black", ls=":", label="best plan within ours' control bounds")
     ax.set(xlabel="iteration", ylabel="normalised cost  mean_i J_i / L²", yscale="log")
     ax.legend()
     _save(figure, path)
@@ -555,9 +577,10 @@ def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: st
     seeds = evaluator.task.config["instance_seeds"]
     problems = [task_instance(evaluator.task.config, seed) for seed in seeds]
     ilqr_rows, ilqr_plans = solve_dp_ilqr(problems, settings.ilqr_budgets)
+    bounded = solve_bounded_plans(settings, ilqr_plans)
     table = pd.DataFrame(evaluator.rows + ilqr_rows)
     _write_table(table, results_dir / "comparison.csv")
-    plot_comparison(table, results_dir / "comparison.png")
+    plot_comparison(table, bounded, results_dir / "comparison.png")
     plot_trajectories(
         [
             (f"DP-iLQR, budget of {max(settings.ilqr_budgets)} iLQR iterations", ilqr_plans[0]),
@@ -574,8 +597,9 @@ def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: st
         frames_per_iteration=evaluator.frames_per_iteration,
         training_seconds=training_seconds,
         total_seconds=time.perf_counter() - start,
-        final={"attention_gain": evaluator.rows[-1], "dp_ilqr": ilqr_rows[-1]},
+        final={"attention_gain": evaluator.rows[-1], "dp_ilqr": ilqr_rows[-1], "bounded_plan": bounded},
         gap_to_dp_ilqr=_gaps(evaluator.rows, ilqr_rows[-1]),
+        gap_to_bounded_plan=_gaps(evaluator.rows, bounded),
         # DP-iLQR plans are unconstrained; ours is clamped to the game's bounds.
         dp_ilqr_controls_beyond_bounds=_beyond_bounds(ilqr_plans, GAMES[settings.game]),
     )
@@ -704,7 +728,7 @@ def sweep(
 
 
 def format_scalability(table: pd.DataFrame) -> str:
-    """Ours and DP-iLQR per team size; the paper's numbers beside the per-agent cost, their scale."""
+    """Ours, DP-iLQR and the bounded planner per team size; the paper's numbers beside the per-agent cost, their scale."""
 
     def pm(mean, std, digits):
         return f"{mean:.{digits}f} ± {std:.{digits}f}"
@@ -717,7 +741,7 @@ def format_scalability(table: pd.DataFrame) -> str:
     for row in table.itertuples():
         paper = PAPER_SCALABILITY.get(row.n_agents) if row.method == "attention_gain" else None
         lines.append(
-            f"{row.n_agents:>6} | {'ours' if row.method == 'attention_gain' else 'DP-iLQR':>8} | "
+            f"{row.n_agents:>6} | {METHOD_LABELS[row.method]:>8} | "
             f"{pm(row.normalized_cost_mean, row.normalized_cost_std, 2):>15} | "
             f"{pm(row.per_agent_cost_mean, row.per_agent_cost_std, 0):>17} | "
             f"{pm(row.violations_mean, row.violations_std, 1):>13} | {row.goal_reached_rate:>12.0%} | "
@@ -731,12 +755,14 @@ def format_scalability(table: pd.DataFrame) -> str:
 
 
 def _size_rows(settings: Settings, plans: Sequence[Plan]) -> list[dict]:
-    """Ours' row on its plans for one team size, and DP-iLQR's row on the same instances."""
+    """Ours' row on its plans for one team size, and the rows of DP-iLQR and of the bounded
+    planner on the same instances."""
     n_agents, side = plans[0].problem.n_agents, plans[0].side
-    ilqr_row = converged_dp_ilqr(settings, [(plan.problem, plan.side) for plan in plans])
+    (ilqr_row,), ilqr_plans = solve_dp_ilqr([(plan.problem, plan.side) for plan in plans], [max(settings.ilqr_budgets)])
     return [
         {"method": "attention_gain", "n_agents": n_agents, "arena_side": side, **scores(plans)},
-        {**ilqr_row, "method": "dp_ilqr", "n_agents": n_agents, "arena_side": side},
+        {**ilqr_row, "n_agents": n_agents, "arena_side": side},
+        {**solve_bounded_plans(settings, ilqr_plans), "n_agents": n_agents, "arena_side": side},
     ]
 
 
