@@ -17,13 +17,16 @@ BenchMARL's defaults, for the reasons in ``Settings``: gamma = 1, GAE lambda = 1
 exploration scale held at 0.1 and lr 3e-4. Before training and after every iteration, the deterministic policy
 plays a fixed set of evaluation instances (one batched env). DP-iLQR solves the same instances
 with a budget of t iLQR iterations per sub-problem, t = 1, 2, ... (tolerance 1e-6): its cost
-after t solver iterations. Writes comparison.csv, comparison.png, trajectories.png and
+after t solver iterations. DP-iLQR is unconstrained, as in the authors' code, while ours is held to
+the game's control bounds: the bounded planner (``baselines.bounded_plan``) is the second
+reference, the plan within those bounds that L-BFGS-B reaches from DP-iLQR's (a dotted line in
+comparison.png; comparison.json's gap_to_bounded_plan). Writes comparison.csv, comparison.png, trajectories.png and
 comparison.json (with ours' gap to DP-iLQR at iteration 100 and at the end), and saves the policy
 (state_dict with the model, critic, algorithm and task configs, through
 ``policy_io.export_group_policies``) as policies/navigation/<game>/robots.pt.
 
 ``scalability`` (Fig. scalability, Table scalability): the saved 7-robot policy, unchanged, on 4,
-7, 8, 10 and 15 robots, 20 random instances each, beside DP-iLQR on the same instances. Writes
+7, 8, 10 and 15 robots, 20 random instances each, beside DP-iLQR and the bounded planner on the same instances. Writes
 scalability.csv, scalability.png and scalability.json and prints the table, with the paper's
 numbers beside the per-agent cost (their scale; the paper retrains ours per instance).
 
