@@ -239,13 +239,13 @@ def instance_plans(task: UnicycleNavigationClass, controls: Sequence[torch.Tenso
 
 def scores(plans: Sequence[Plan]) -> dict[str, float]:
     """Normalised cost, collision-constraint violations and goal reaching over instances."""
-    per_agent = np.array([p.problem.agent_costs(p.xs, p.us).mean().item() for p in plans])
+    agent_terms = [p.problem.cost_terms(p.xs, p.us) for p in plans]  # J_i = their sum (agent_costs)
+    per_agent = np.array([sum(t.values()).mean().item() for t in agent_terms])
     costs = per_agent / np.array([p.side**2 for p in plans])
     metrics = [trajectory_metrics(p.problem, p.xs) for p in plans]
     violations = np.array([m.violations for m in metrics])
     # normalized_cost_mean by term (they add up to it): where a method's cost comes from
-    terms = [{name: term.mean().item() / p.side**2 for name, term in p.problem.cost_terms(p.xs, p.us).items()}
-             for p in plans]
+    terms = [{name: term.mean().item() / p.side**2 for name, term in t.items()} for p, t in zip(plans, agent_terms)]
     return {
         "normalized_cost_mean": costs.mean(),
         "normalized_cost_std": costs.std(),
