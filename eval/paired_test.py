@@ -2,6 +2,7 @@
 
     python eval/paired_test.py                        # --all for every policies/<folder>/
     python eval/paired_test.py --all policies/mappo   # the paper's 12 comparisons (3v3 Simple Tag)
+    python eval/paired_test.py --all policies/mappo --ours attention_gain_relay   # ours relaying teammates
     python eval/paired_test.py --all policies/perimeter   # every team of the perimeter game
     python eval/paired_test.py --role pursuer --candidate A.pt --challenged B.pt --opponent C.pt
     python eval/paired_test.py --role defender --candidate A.pt --challenged B.pt \
@@ -67,11 +68,14 @@ from benchmarl_gaingain.stats import TIE_RULES  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
+# The variants of ours --ours can make the candidate: the plain one, and the one that relays its
+# teammates' observations (model option relay_teammates), whose tables go to a subfolder of its own.
+OURS = (CANDIDATE, "attention_gain_relay")
 CHALLENGED = ("mlp", "radius_gnn")
 # Played when its folder exists: the paper's centralized MLP (task option full_observation_teams),
 # then the headline MLP, the local MLP an extra row.
 GLOBAL_MLP = "mlp_global"
-LABELS = {"attention_gain": "ours", "mlp": "MLP", "mlp_global": "MLP (global)", "radius_gnn": "GNN", "gnn": "GNN"}
+LABELS = {"attention_gain": "ours", "attention_gain_relay": "ours (relay)", "mlp": "MLP", "mlp_global": "MLP (global)", "radius_gnn": "GNN", "gnn": "GNN"}
 POLICIES = Path("policies")  # the folders with a default output folder lie inside it
 # Tasks whose --all tables go next to their experiment's results when --out is not given:
 # policies/<path> -> results/<path> (policies/perimeter -> results/perimeter).
@@ -88,12 +92,15 @@ BASELINES: Dict[str, Tuple[Callable[[LoadedPolicy, int], LoadedPolicy], Callable
 REFERENCE_OPPONENTS = ("own", "all")
 
 
-def load_folder(folder: Path) -> dict:
-    """Every policy under ``folder/<architecture>/`` (checked against its place by
-    ``evaluation.load_policy_folder``), keyed by (architecture, role)."""
+def load_folder(folder: Path, ours: str = CANDIDATE) -> dict:
+    """The policies under ``folder/<architecture>/`` of ``ours`` (one of :data:`OURS`) and the
+    challenged architectures (checked against their place by ``evaluation.load_policy_folder``),
+    keyed by (architecture, role); another variant of ours in the folder is left out."""
+    if ours not in OURS:
+        raise ValueError(f"ours must be one of {OURS}, got {ours!r}")
     policies = {}
     optional = (GLOBAL_MLP,) if (Path(folder) / GLOBAL_MLP).is_dir() else ()
-    for (architecture, group), policy in load_policy_folder(folder, (CANDIDATE, *optional, *CHALLENGED)).items():
+    for (architecture, group), policy in load_policy_folder(folder, (ours, *optional, *CHALLENGED)).items():
         role_of = {role_group: role for role, role_group in game_roles(policy).items()}
         policies[architecture, role_of[group]] = policy
     for key in itertools.product(architectures(policies), folder_roles(policies)):
@@ -102,16 +109,22 @@ def load_folder(folder: Path) -> dict:
     return policies
 
 
+def ours_of(policies: dict) -> str:
+    """The variant of ours (:data:`OURS`) the loaded policies hold, :func:`load_folder` loading one."""
+    (ours,) = {architecture for architecture, _ in policies if architecture in OURS}
+    return ours
+
+
 def architectures(policies: dict) -> tuple:
     """Ours, then the challenged architectures the folder holds: (mlp_global,) mlp, radius_gnn."""
     has_global = any(architecture == GLOBAL_MLP for architecture, _ in policies)
-    return (CANDIDATE, *((GLOBAL_MLP,) if has_global else ()), *CHALLENGED)
+    return (ours_of(policies), *((GLOBAL_MLP,) if has_global else ()), *CHALLENGED)
 
 
 def headline_architectures(policies: dict) -> tuple:
     """The paper's three: ours, its MLP (the global one when the folder has it) and the GNN."""
     mlp = GLOBAL_MLP if any(architecture == GLOBAL_MLP for architecture, _ in policies) else "mlp"
-    return CANDIDATE, mlp, "radius_gnn"
+    return ours_of(policies), mlp, "radius_gnn"
 
 
 def folder_roles(policies: dict) -> list:
@@ -126,6 +139,14 @@ def fixed_teams(policies: dict, architecture: str, role: str) -> list:
 
 def folder_task(policies: dict) -> str:
     return next(iter(policies.values())).task_name
+
+
+def output_folder(folder: Path, task_name: str, out: Optional[Path], ours: str = CANDIDATE) -> Path:
+    """Where the tables of ``folder`` with ``ours`` as the candidate go: OUT/<folder name>/ with
+    ``out``, else :func:`default_out`; a variant of ours other than the plain one adds a subfolder
+    of its name, so that the two variants' tables of one policy folder never replace each other."""
+    base = out / folder.name if out else default_out(folder, task_name)
+    return base if ours == CANDIDATE else base / ours
 
 
 def default_out(folder: Path, task_name: str) -> Path:
@@ -158,10 +179,11 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
     policies = policies or load_folder(folder)
     rows = []
     everyone = architectures(policies)
+    ours = everyone[0]
     plan = list(itertools.product(folder_roles(policies), everyone, everyone[1:]))
     headline = headline_architectures(policies)
     for role, opponent_arch, challenged_arch in tqdm(plan, desc=f"paired tests {folder}"):
-        candidate, challenged = policies[CANDIDATE, role], policies[challenged_arch, role]
+        candidate, challenged = policies[ours, role], policies[challenged_arch, role]
         opponents = fixed_teams(policies, opponent_arch, role)
         started = time.perf_counter()
         comparison = compare_role(candidate, challenged, opponents, role, episodes=episodes, seed=seed)
@@ -183,6 +205,7 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
         {
             "command": " ".join(["python", *sys.argv]),
             "policies": str(folder),
+            "candidate": ours,
             "episodes": episodes,
             "seed": seed,
             "rejected": int(table["rejected"].sum()),
@@ -196,7 +219,8 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
             "versions": package_versions(),
         },
     )
-    plot(table, out / "paired_tests.png", title=f"{folder.name}: ours vs challenged ({episodes} paired episodes)")
+    plot(table, out / "paired_tests.png", ours,
+         title=f"{folder.name}: {LABELS[ours]} vs challenged ({episodes} paired episodes)")
     return table
 
 
@@ -268,11 +292,12 @@ def run_against_random(
     return run_against_baseline(folder, episodes, seed, out, "random", policies, opponents)
 
 
-def plot(table: pd.DataFrame, path: Path, title: str) -> None:
+def plot(table: pd.DataFrame, path: Path, ours: str, title: str) -> None:
     """Heatmap of ours' win rate per (role, challenged architecture) row and fixed opponent column,
     each cell with both tie rules and the Wilson interval of the decisive-episodes rate."""
-    plot_grid(table, path, title, ("role", "challenged"), "win rate of ours, ties excluded; * p < 0.05",
-              row_label=lambda role, challenged: f"ours {role}\nvs {LABELS.get(challenged, challenged)}", intervals=True)
+    name = LABELS[ours]
+    plot_grid(table, path, title, ("role", "challenged"), f"win rate of {name}, ties excluded; * p < 0.05",
+              row_label=lambda role, challenged: f"{name} {role}\nvs {LABELS.get(challenged, challenged)}", intervals=True)
 
 
 def cell_labels(table: pd.DataFrame, index: Tuple[str, str] = ("role", "candidate"), intervals: bool = False) -> Dict[Tuple[int, int], str]:
@@ -332,27 +357,29 @@ def plot_grid(
     plt.close(fig)
 
 
-def default_folders(parser: argparse.ArgumentParser) -> List[Path]:
-    """Without --all: every policies/<folder>/ that holds an attention_gain/ folder."""
-    folders = sorted(p for p in POLICIES.iterdir() if p.is_dir() and (p / CANDIDATE).is_dir()) if POLICIES.is_dir() else []
+def default_folders(parser: argparse.ArgumentParser, ours: str = CANDIDATE) -> List[Path]:
+    """Without --all: every policies/<folder>/ that holds an ``ours`` folder (attention_gain/)."""
+    folders = sorted(p for p in POLICIES.iterdir() if p.is_dir() and (p / ours).is_dir()) if POLICIES.is_dir() else []
     if not folders:
         parser.error(
-            f"no --all folders given, and no {POLICIES}/<folder>/{CANDIDATE}/ in {Path.cwd()}: run from the "
-            f"repository root, or pass --all FOLDER (a folder with {CANDIDATE}/, {'/, '.join(CHALLENGED)}/)"
+            f"no --all folders given, and no {POLICIES}/<folder>/{ours}/ in {Path.cwd()}: run from the "
+            f"repository root, or pass --all FOLDER (a folder with {ours}/, {'/, '.join(CHALLENGED)}/)"
         )
     return folders
 
 
-def planned_runs(parser: argparse.ArgumentParser, folders: List[Path], out: Optional[Path]) -> Dict[Path, Tuple[dict, Path]]:
+def planned_runs(
+    parser: argparse.ArgumentParser, folders: List[Path], out: Optional[Path], ours: str = CANDIDATE
+) -> Dict[Path, Tuple[dict, Path]]:
     """Policy folder -> (its loaded policies, its output folder), refusing two folders that would
     write the same output folder before anything runs."""
     plan, writers = {}, {}
     for folder in folders:
         if not folder.is_dir():
             parser.error(f"--all {folder}: no such folder")
-        policies = load_folder(folder)
+        policies = load_folder(folder, ours)
         try:
-            destination = out / folder.name if out else default_out(folder, folder_task(policies))
+            destination = output_folder(folder, folder_task(policies), out, ours)
         except ValueError as error:
             parser.error(str(error))
         if destination.resolve() in writers:
@@ -379,6 +406,11 @@ def main() -> None:
         "results/simple_tag/<path below policies/> (Simple Tag), results/<path below policies/> (perimeter)"
     )
     parser.add_argument("--overwrite", action="store_true", help="replace the tables of an earlier run")
+    parser.add_argument(
+        "--ours", choices=OURS, default=CANDIDATE,
+        help="the variant of ours that is the candidate of --all (its folder in each policy folder); "
+        f"{OURS[1]}'s tables go to a subfolder {OURS[1]}/ of the output folder",
+    )
     parser.add_argument(
         "--against-untrained", action="store_true", help="also test each trained policy against untrained weights"
     )
@@ -411,7 +443,7 @@ def main() -> None:
         print(json.dumps(json_safe(row), indent=2, allow_nan=False))
         return
     baselines = [name for name in BASELINES if getattr(args, f"against_{name}")]
-    plan = planned_runs(parser, args.all or default_folders(parser), args.out)
+    plan = planned_runs(parser, args.all or default_folders(parser, args.ours), args.out, args.ours)
     try:
         for _, out in plan.values():
             claim_output_dir(out, args.overwrite, output_names(baselines))

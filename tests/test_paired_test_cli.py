@@ -34,13 +34,17 @@ def load_script():
 @pytest.fixture(scope="module")
 def policy_folder(tmp_path_factory):
     root = tmp_path_factory.mktemp("policies")
-    for name, model in (("attention_gain", AttentionGainConfig), ("mlp", MlpConfig), ("radius_gnn", RadiusGnnConfig)):
+    relay = AttentionGainConfig.get_from_yaml()
+    relay.relay_teammates = True
+    models = {"attention_gain": AttentionGainConfig.get_from_yaml(), "attention_gain_relay": relay,
+              "mlp": MlpConfig.get_from_yaml(), "radius_gnn": RadiusGnnConfig.get_from_yaml()}
+    for name, model in models.items():
         task = task_config_registry["gaingain/simple_tag_3v3"].get_from_yaml()
         task.config["max_steps"] = 15
         experiment = Experiment(
             task=task,
             algorithm_config=MappoConfig.get_from_yaml(),
-            model_config=model.get_from_yaml(),
+            model_config=model,
             critic_model_config=MlpConfig.get_from_yaml(),
             seed=0,
             config=tiny_experiment_config(tmp_path_factory.mktemp(name)),
@@ -60,6 +64,26 @@ def test_all_comparisons_write_table_json_and_figure(policy_folder, tmp_path):
     assert len(saved) == 12 and (tmp_path / "paired_tests.png").stat().st_size > 0
     summary = strict_json((tmp_path / "paired_tests.json").read_text())
     assert summary["comparisons"] == 12 and summary["episodes"] == 6 and "versions" in summary
+
+
+def test_the_relay_variant_is_the_candidate_when_asked_and_writes_a_folder_of_its_own(policy_folder, tmp_path, monkeypatch):
+    paired_test = load_script()
+    plain = paired_test.load_folder(policy_folder)
+    assert paired_test.architectures(plain) == ("attention_gain", "mlp", "radius_gnn")
+    relay = paired_test.load_folder(policy_folder, "attention_gain_relay")
+    assert paired_test.architectures(relay) == ("attention_gain_relay", "mlp", "radius_gnn")
+    table = paired_test.run_all(policy_folder, episodes=4, seed=0, out=tmp_path, policies=relay)
+    assert set(table["candidate"]) == {"attention_gain_relay"} and len(table) == 12
+    assert set(table["opponent"]) == {"attention_gain_relay", "mlp", "radius_gnn"}
+    assert strict_json((tmp_path / "paired_tests.json").read_text())["candidate"] == "attention_gain_relay"
+    # both variants' tables of one folder, side by side, never in one place
+    monkeypatch.setattr("sys.argv", ["paired_test.py", "--all", str(policy_folder), "--episodes", "2",
+                                    "--out", str(tmp_path / "out"), "--ours", "attention_gain_relay"])
+    paired_test.main()
+    assert (tmp_path / "out" / policy_folder.name / "attention_gain_relay" / "paired_tests.csv").is_file()
+    assert not (tmp_path / "out" / policy_folder.name / "paired_tests.csv").exists()
+    with pytest.raises(ValueError, match="ours must be one of .*got 'mlp'"):
+        paired_test.load_folder(policy_folder, "mlp")
 
 
 def test_missing_architecture_is_named(policy_folder, tmp_path):
