@@ -107,6 +107,11 @@ class NavigationGame:
     max_acceleration: float  # |a| bound, m/s^2
     max_turn_rate: float  # |omega| bound, rad/s
 
+    @property
+    def control_bounds(self) -> tuple[float, float]:
+        """The bound of each control, in the action's order (acceleration, turn rate)."""
+        return self.max_acceleration, self.max_turn_rate
+
 
 GAMES = {
     # The paper's game and the authors' code: M = I (heading 0 at the goal), M_K = 100 I,
@@ -286,7 +291,7 @@ class UnicycleNavigationScenario(BaseScenario):
                     collide=False,
                     dynamics=Static(),
                     action_size=2,
-                    u_range=[self.game.max_acceleration, self.game.max_turn_rate],
+                    u_range=list(self.game.control_bounds),
                     color=Color.GRAY,
                 )
             )

@@ -51,7 +51,7 @@ def make_env(num_envs: int, **config):
 def homing_controls(game: str, state: torch.Tensor) -> torch.Tensor:
     """[B, N, 2] controls within the game's bounds that drive every robot towards the origin at
     about 1 m/s, so that pairs meet whatever the instance."""
-    bounds = torch.tensor([GAMES[game].max_acceleration, GAMES[game].max_turn_rate])
+    bounds = torch.tensor(GAMES[game].control_bounds)
     bearing = torch.atan2(-state[..., 1], -state[..., 0]) - state[..., 3]
     turn = torch.atan2(torch.sin(bearing), torch.cos(bearing))  # wrapped to (-pi, pi]
     return torch.maximum(torch.minimum(torch.stack((1.0 - state[..., 2], 2 * turn), -1).float(), bounds), -bounds)

@@ -338,10 +338,10 @@ def solve_dp_ilqr(problems: Sequence[tuple[NavigationProblem, float]], budgets: 
     return rows, plans
 
 
-def converged_dp_ilqr(settings: Settings, problems: Sequence[tuple[NavigationProblem, float]]) -> dict:
-    """DP-iLQR's result row at the settings' largest iteration budget."""
-    (row,), _ = solve_dp_ilqr(problems, [max(settings.ilqr_budgets)])
-    return row
+def converged_dp_ilqr(settings: Settings, problems: Sequence[tuple[NavigationProblem, float]]) -> tuple[dict, list[Plan]]:
+    """DP-iLQR's result row at the settings' largest iteration budget, and its plans."""
+    (row,), plans = solve_dp_ilqr(problems, [max(settings.ilqr_budgets)])
+    return row, plans
 
 
 def solve_bounded_plans(settings: Settings, ilqr_plans: Sequence[Plan]) -> dict:
@@ -349,7 +349,7 @@ def solve_bounded_plans(settings: Settings, ilqr_plans: Sequence[Plan]) -> dict:
     game's control bounds, ours' bounds, that L-BFGS-B reaches from DP-iLQR's plans clamped to them."""
     game = GAMES[settings.game]
     results = [
-        bounded_plan(plan.problem, (game.max_acceleration, game.max_turn_rate), plan.us)
+        bounded_plan(plan.problem, game.control_bounds, plan.us)
         for plan in tqdm(ilqr_plans, desc="bounded plan")
     ]
     plans = [Plan(plan.problem, plan.side, result.us) for plan, result in zip(ilqr_plans, results)]
@@ -493,7 +493,7 @@ def backprop_instance(settings: Settings, seed: int, folder: str) -> tuple[dict[
     options = observation_options(settings.observation_frame, problem)
     experiment = mappo_experiment(settings, task, folder)
     actor = next(m for m in experiment.policy.modules() if isinstance(m, AttentionGain))
-    bounds = torch.tensor([game.max_acceleration, game.max_turn_rate], dtype=DTYPE)
+    bounds = torch.tensor(game.control_bounds, dtype=DTYPE)
     goals = problem.goals.unsqueeze(0)
 
     def controls() -> torch.Tensor:
@@ -541,7 +541,7 @@ def backprop(settings: Settings, results_dir: Path, command: str) -> pd.DataFram
         {"method": "backprop", "iteration": iteration, **scores([plans[iteration] for plans in per_instance])}
         for iteration in iterations
     ]
-    reference = converged_dp_ilqr(settings, [(plans[0].problem, plans[0].side) for plans in per_instance])
+    reference, _ = converged_dp_ilqr(settings, [(plans[0].problem, plans[0].side) for plans in per_instance])
     table = pd.DataFrame([*rows, {**reference, "method": "dp_ilqr"}])
     _write_table(table, results_dir / "backprop.csv")
     figure = Figure(figsize=(7, 4.5), layout="constrained")
@@ -612,7 +612,7 @@ def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: st
 def _beyond_bounds(plans: Sequence[Plan], game) -> dict[str, float]:
     """Fraction of the plans' controls beyond the game's bounds, and the largest, per control."""
     us = torch.stack([plan.us for plan in plans]).abs()  # [I, K, N, 2]
-    bounds = torch.tensor([game.max_acceleration, game.max_turn_rate], dtype=us.dtype)
+    bounds = torch.tensor(game.control_bounds, dtype=us.dtype)
     return {
         "fraction": (us > bounds).any(-1).double().mean().item(),
         "max_acceleration": us[..., 0].max().item(),
@@ -694,7 +694,7 @@ def sweep(
     scored on the evaluation instances beside DP-iLQR's converged plans; writes sweep.csv/png/json."""
     seeds = evaluation_seeds(settings.evaluation_instances)
     config = game_config(settings)
-    reference = converged_dp_ilqr(settings, [task_instance(config, seed) for seed in seeds])
+    reference, _ = converged_dp_ilqr(settings, [task_instance(config, seed) for seed in seeds])
     rows = []
     for name in tqdm(variants, desc="variants"):
         changes = SWEEP_VARIANTS[name]
@@ -761,7 +761,7 @@ def _size_rows(settings: Settings, plans: Sequence[Plan]) -> list[dict]:
     """Ours' row on its plans for one team size, and the rows of DP-iLQR and of the bounded
     planner on the same instances."""
     n_agents, side = plans[0].problem.n_agents, plans[0].side
-    (ilqr_row,), ilqr_plans = solve_dp_ilqr([(plan.problem, plan.side) for plan in plans], [max(settings.ilqr_budgets)])
+    ilqr_row, ilqr_plans = converged_dp_ilqr(settings, [(plan.problem, plan.side) for plan in plans])
     return [
         {"method": "attention_gain", "n_agents": n_agents, "arena_side": side, **scores(plans)},
         {**ilqr_row, "n_agents": n_agents, "arena_side": side},
