@@ -219,8 +219,7 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
             "versions": package_versions(),
         },
     )
-    plot(table, out / "paired_tests.png", ours,
-         title=f"{folder.name}: {LABELS[ours]} vs challenged ({episodes} paired episodes)")
+    plot(table, out / "paired_tests.png", f"{folder.name}: {LABELS[ours]} vs challenged ({episodes} paired episodes)", ours)
     return table
 
 
@@ -292,9 +291,10 @@ def run_against_random(
     return run_against_baseline(folder, episodes, seed, out, "random", policies, opponents)
 
 
-def plot(table: pd.DataFrame, path: Path, ours: str, title: str) -> None:
-    """Heatmap of ours' win rate per (role, challenged architecture) row and fixed opponent column,
-    each cell with both tie rules and the Wilson interval of the decisive-episodes rate."""
+def plot(table: pd.DataFrame, path: Path, title: str, ours: str = CANDIDATE) -> None:
+    """Heatmap of the win rate of ``ours`` (the candidate variant) per (role, challenged
+    architecture) row and fixed opponent column, each cell with both tie rules and the Wilson
+    interval of the decisive-episodes rate."""
     name = LABELS[ours]
     plot_grid(table, path, title, ("role", "challenged"), f"win rate of {name}, ties excluded; * p < 0.05",
               row_label=lambda role, challenged: f"{name} {role}\nvs {LABELS.get(challenged, challenged)}", intervals=True)
