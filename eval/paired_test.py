@@ -1,8 +1,9 @@
 """Paired binomial (sign) tests between exported team policies, for any role of a game.
 
     python eval/paired_test.py                        # --all for every policies/<folder>/
-    python eval/paired_test.py --all policies/mappo   # the paper's 12 comparisons (3v3 Simple Tag)
+    python eval/paired_test.py --all policies/mappo   # every comparison, the paper's 12 among them (3v3 Simple Tag)
     python eval/paired_test.py --all policies/mappo --ours attention_gain_relay   # ours relaying teammates
+    python eval/paired_test.py --all policies/maddpg --headline-only   # the 12 alone (no local mlp/ needed)
     python eval/paired_test.py --all policies/perimeter   # every team of the perimeter game
     python eval/paired_test.py --role pursuer --candidate A.pt --challenged B.pt --opponent C.pt
     python eval/paired_test.py --role defender --candidate A.pt --challenged B.pt \
@@ -92,15 +93,21 @@ BASELINES: Dict[str, Tuple[Callable[[LoadedPolicy, int], LoadedPolicy], Callable
 REFERENCE_OPPONENTS = ("own", "all")
 
 
-def load_folder(folder: Path, ours: str = CANDIDATE) -> dict:
+def load_folder(folder: Path, ours: str = CANDIDATE, headline_only: bool = False) -> dict:
     """The policies under ``folder/<architecture>/`` of ``ours`` (one of :data:`OURS`) and the
     challenged architectures (checked against their place by ``evaluation.load_policy_folder``),
-    keyed by (architecture, role); another variant of ours in the folder is left out."""
+    keyed by (architecture, role); another variant of ours in the folder is left out. With
+    ``headline_only``, only the paper's three (:func:`headline_of`): beside a global MLP the local
+    one is then neither needed nor loaded."""
     if ours not in OURS:
         raise ValueError(f"ours must be one of {OURS}, got {ours!r}")
     policies = {}
-    optional = (GLOBAL_MLP,) if (Path(folder) / GLOBAL_MLP).is_dir() else ()
-    for (architecture, group), policy in load_policy_folder(folder, (ours, *optional, *CHALLENGED)).items():
+    has_global_mlp = (Path(folder) / GLOBAL_MLP).is_dir()
+    if headline_only:
+        wanted = headline_of(ours, has_global_mlp)
+    else:
+        wanted = (ours, *((GLOBAL_MLP,) if has_global_mlp else ()), *CHALLENGED)
+    for (architecture, group), policy in load_policy_folder(folder, wanted).items():
         role_of = {role_group: role for role, role_group in game_roles(policy).items()}
         policies[architecture, role_of[group]] = policy
     for key in itertools.product(architectures(policies), folder_roles(policies)):
@@ -116,15 +123,19 @@ def ours_of(policies: dict) -> str:
 
 
 def architectures(policies: dict) -> tuple:
-    """Ours, then the challenged architectures the folder holds: (mlp_global,) mlp, radius_gnn."""
-    has_global = any(architecture == GLOBAL_MLP for architecture, _ in policies)
-    return (ours_of(policies), *((GLOBAL_MLP,) if has_global else ()), *CHALLENGED)
+    """Ours, then the challenged architectures loaded, in the order of every table: (mlp_global,)
+    (mlp,) radius_gnn."""
+    loaded = {architecture for architecture, _ in policies}
+    return (ours_of(policies), *(architecture for architecture in (GLOBAL_MLP, *CHALLENGED) if architecture in loaded))
+
+
+def headline_of(ours: str, has_global_mlp: bool) -> tuple:
+    """The paper's three: ``ours``, its MLP (the global one when there is one) and the GNN."""
+    return ours, GLOBAL_MLP if has_global_mlp else "mlp", "radius_gnn"
 
 
 def headline_architectures(policies: dict) -> tuple:
-    """The paper's three: ours, its MLP (the global one when the folder has it) and the GNN."""
-    mlp = GLOBAL_MLP if any(architecture == GLOBAL_MLP for architecture, _ in policies) else "mlp"
-    return ours_of(policies), mlp, "radius_gnn"
+    return headline_of(ours_of(policies), any(architecture == GLOBAL_MLP for architecture, _ in policies))
 
 
 def folder_roles(policies: dict) -> list:
@@ -206,6 +217,7 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
             "command": " ".join(["python", *sys.argv]),
             "policies": str(folder),
             "candidate": ours,
+            "architectures": list(everyone),
             "episodes": episodes,
             "seed": seed,
             "rejected": int(table["rejected"].sum()),
@@ -369,7 +381,8 @@ def default_folders(parser: argparse.ArgumentParser, ours: str = CANDIDATE) -> L
 
 
 def planned_runs(
-    parser: argparse.ArgumentParser, folders: List[Path], out: Optional[Path], ours: str = CANDIDATE
+    parser: argparse.ArgumentParser, folders: List[Path], out: Optional[Path], ours: str = CANDIDATE,
+    headline_only: bool = False,
 ) -> Dict[Path, Tuple[dict, Path]]:
     """Policy folder -> (its loaded policies, its output folder), refusing two folders that would
     write the same output folder before anything runs."""
@@ -377,7 +390,7 @@ def planned_runs(
     for folder in folders:
         if not folder.is_dir():
             parser.error(f"--all {folder}: no such folder")
-        policies = load_folder(folder, ours)
+        policies = load_folder(folder, ours, headline_only)
         try:
             destination = output_folder(folder, folder_task(policies), out, ours)
         except ValueError as error:
@@ -407,9 +420,14 @@ def main() -> None:
     )
     parser.add_argument("--overwrite", action="store_true", help="replace the tables of an earlier run")
     parser.add_argument(
-        "--ours", choices=OURS, default=CANDIDATE,
-        help="the variant of ours that is the candidate of --all (its folder in each policy folder); "
+        "--ours", choices=OURS,
+        help=f"the variant of ours that is the candidate of --all (its folder in each policy folder; default {CANDIDATE}); "
         f"{OURS[1]}'s tables go to a subfolder {OURS[1]}/ of the output folder",
+    )
+    parser.add_argument(
+        "--headline-only", action="store_true",
+        help="--all plays only the paper's 12 comparisons: ours against its MLP (mlp_global/ when the folder has "
+        "it, else mlp/) and the GNN, the other roles played by those three; beside mlp_global/ no mlp/ is needed",
     )
     parser.add_argument(
         "--against-untrained", action="store_true", help="also test each trained policy against untrained weights"
@@ -433,6 +451,9 @@ def main() -> None:
     if any(single):
         if not all(single):
             parser.error("a single comparison needs --role, --candidate, --challenged and --opponent")
+        if args.ours or args.headline_only or args.all is not None:
+            parser.error("--ours, --headline-only and --all choose what --all plays; a single comparison "
+                         "(--role, --candidate, --challenged, --opponent) plays the files it names")
         candidate = load_group_policy(args.candidate)
         challenged = load_group_policy(args.challenged, expected_task=candidate.task_name)
         opponents = [load_group_policy(path, expected_task=candidate.task_name) for path in args.opponent]
@@ -443,7 +464,8 @@ def main() -> None:
         print(json.dumps(json_safe(row), indent=2, allow_nan=False))
         return
     baselines = [name for name in BASELINES if getattr(args, f"against_{name}")]
-    plan = planned_runs(parser, args.all or default_folders(parser, args.ours), args.out, args.ours)
+    ours = args.ours or CANDIDATE
+    plan = planned_runs(parser, args.all or default_folders(parser, ours), args.out, ours, args.headline_only)
     try:
         for _, out in plan.values():
             claim_output_dir(out, args.overwrite, output_names(baselines))

@@ -106,6 +106,20 @@ def test_with_a_global_mlp_it_is_the_headline_mlp_and_the_local_one_an_extra_row
     with_global = {**local_only, **{("mlp_global", r): None for r in ("pursuer", "evader")}}
     assert paired_test.architectures(with_global) == ("attention_gain", "mlp_global", "mlp", "radius_gnn")
     assert paired_test.headline_architectures(with_global) == ("attention_gain", "mlp_global", "radius_gnn")
+    global_only = {key: None for key in with_global if key[0] != "mlp"}  # a --headline-only load
+    assert paired_test.architectures(global_only) == ("attention_gain", "mlp_global", "radius_gnn")
+
+
+def test_beside_a_global_mlp_the_headline_needs_no_local_one(policies, tmp_path):
+    paired_test = load_paired_test()
+    for name in ("attention_gain", "mlp_global"):
+        (tmp_path / name).mkdir()
+        for group, policy in policies[name].items():
+            (tmp_path / name / f"{group}.pt").write_bytes(Path(policy.source).read_bytes())
+    with pytest.raises(FileNotFoundError, match="architecture 'mlp'"):
+        paired_test.load_folder(tmp_path)
+    with pytest.raises(FileNotFoundError, match="architecture 'radius_gnn'"):  # the next one it needs
+        paired_test.load_folder(tmp_path, headline_only=True)
 
 
 def test_an_export_of_a_run_whose_teams_observe_differently_is_refused(tmp_path):

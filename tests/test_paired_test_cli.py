@@ -86,6 +86,30 @@ def test_the_relay_variant_is_the_candidate_when_asked_and_writes_a_folder_of_it
         paired_test.load_folder(policy_folder, "mlp")
 
 
+def test_headline_only_plays_the_papers_12_without_the_other_variant(policy_folder, tmp_path):
+    paired_test = load_script()
+    policies = paired_test.load_folder(policy_folder, headline_only=True)  # no mlp_global/: mlp is the headline MLP
+    assert paired_test.architectures(policies) == ("attention_gain", "mlp", "radius_gnn")
+    table = paired_test.run_all(policy_folder, episodes=2, seed=0, out=tmp_path, policies=policies)
+    assert len(table) == 12 and table["headline"].all()
+    summary = strict_json((tmp_path / "paired_tests.json").read_text())
+    assert summary["architectures"] == ["attention_gain", "mlp", "radius_gnn"] and summary["headline_comparisons"] == 12
+    without_mlp = shutil.copytree(policy_folder, tmp_path / "without_mlp", ignore=shutil.ignore_patterns("mlp"))
+    with pytest.raises(FileNotFoundError, match="architecture 'mlp'"):  # still the headline MLP here
+        paired_test.load_folder(without_mlp, headline_only=True)
+
+
+def test_options_of_all_are_refused_with_a_single_comparison(policy_folder, monkeypatch, capsys):
+    paired_test = load_script()
+    single = ["--role", "pursuer", "--candidate", str(policy_folder / "attention_gain" / "pursuer.pt"),
+              "--challenged", str(policy_folder / "mlp" / "pursuer.pt"), "--opponent", str(policy_folder / "mlp" / "evader.pt")]
+    for extra in (["--ours", "attention_gain_relay"], ["--headline-only"]):
+        monkeypatch.setattr("sys.argv", ["paired_test.py", *single, *extra])
+        with pytest.raises(SystemExit):
+            paired_test.main()
+        assert "choose what --all plays" in capsys.readouterr().err
+
+
 def test_missing_architecture_is_named(policy_folder, tmp_path):
     paired_test = load_script()
     (tmp_path / "attention_gain").mkdir()
