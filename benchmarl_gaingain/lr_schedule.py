@@ -1,14 +1,21 @@
-"""A learning-rate schedule for BenchMARL experiments, as a callback: BenchMARL 1.5 keeps every
-optimizer at ``experiment.lr`` for the whole run."""
+"""Learning rates for BenchMARL experiments, as callbacks: BenchMARL 1.5 keeps every optimizer
+at ``experiment.lr`` for the whole run, with one rate for every parameter."""
 
 from __future__ import annotations
+
+import re
 
 from benchmarl.experiment.callback import Callback
 from tensordict import TensorDictBase
 
+# The key a parameter group carries when it learns at a fraction of the experiment's lr
+# (GainReadoutLr); LinearLrDecay scales every group's rate by it.
+LR_FRACTION = "lr_fraction"
+
 
 class LinearLrDecay(Callback):
-    """Every optimizer's learning rate (actors and critics) stays at the experiment's ``lr`` up to
+    """Every optimizer's learning rate (actors and critics) stays at the experiment's ``lr`` (times
+    the group's ``LR_FRACTION``, where GainReadoutLr set one) up to
     iteration ``start_iteration``, falls linearly from there to ``final_fraction * lr`` at
     iteration ``iterations - 1``, and stays there after. It is set before each iteration's
     training from the experiment's iteration counter, so a run resumed from a checkpoint stays on
@@ -38,7 +45,7 @@ class LinearLrDecay(Callback):
         for optimizers in self.experiment.optimizers.values():
             for optimizer in optimizers.values():
                 for group in optimizer.param_groups:
-                    group["lr"] = lr
+                    group["lr"] = lr * group.get(LR_FRACTION, 1.0)
 
 
 def lr_decay_callbacks(iterations: int, final_fraction: float, start_iteration: int = 0) -> list[Callback]:
@@ -47,3 +54,50 @@ def lr_decay_callbacks(iterations: int, final_fraction: float, start_iteration: 
     if final_fraction == 1.0:
         return []
     return [LinearLrDecay(iterations, final_fraction, start_iteration)]
+
+
+class GainReadoutLr(Callback):
+    """The read-out D_W of attention_gain's last layer (eq:layers; its ``output`` map) learns at
+    ``fraction`` times the experiment's lr, every other actor parameter at lr.
+
+    Why: Adam moves each weight by about lr per step, so a gain read out of ``gain_layer_width``
+    features moves up to that many times further per step than one read out of a single
+    feature (results/lqr/README.md). At setup, each group's actor optimizer ("loss_objective")
+    gets a second parameter group holding D_W's weight and bias; the critic is unchanged."""
+
+    # a key of the loss's flattened actor parameters, e.g. "module.0.module.gain_net.layers.1.output.weight"
+    _LAYER = re.compile(r"(^|\.)gain_net\.layers\.(\d+)\.output\.(weight|bias)$")
+
+    def __init__(self, fraction: float):
+        super().__init__()
+        if not 0.0 < fraction <= 1.0:
+            raise ValueError(f"GainReadoutLr fraction={fraction!r}: expected a fraction in (0, 1]")
+        self.fraction = fraction
+
+    def readout_parameters(self, group: str) -> list:
+        """D_W's weight and bias in the group's actor: the ``output`` of the highest layer index."""
+        params = self.experiment.losses[group].actor_network_params.flatten_keys()
+        matches = [(int(m.group(2)), key) for key in params.keys() if (m := self._LAYER.search(key))]
+        if not matches:
+            raise ValueError(
+                f"GainReadoutLr: the actor of group {group!r} has no attention_gain layers "
+                f"(no parameter matching {self._LAYER.pattern!r}); it needs model=attention_gain"
+            )
+        last = max(index for index, _ in matches)
+        return [params[key] for index, key in matches if index == last]
+
+    def on_setup(self):
+        for group, optimizers in self.experiment.optimizers.items():
+            optimizer = optimizers["loss_objective"]
+            readout = {id(p) for p in self.readout_parameters(group)}
+            (params_group,) = optimizer.param_groups  # BenchMARL's one group per optimizer
+            rest = [p for p in params_group["params"] if id(p) not in readout]
+            chosen = [p for p in params_group["params"] if id(p) in readout]
+            if len(chosen) != len(readout):
+                raise RuntimeError(
+                    f"GainReadoutLr: {len(readout)} read-out parameters of group {group!r}, "
+                    f"{len(chosen)} of them in its actor optimizer"
+                )
+            params_group["params"] = rest
+            optimizer.add_param_group({"params": chosen, "lr": params_group["lr"] * self.fraction,
+                                       LR_FRACTION: self.fraction})

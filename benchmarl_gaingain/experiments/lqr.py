@@ -101,7 +101,7 @@ from benchmarl_gaingain.experiments.lqr_model_based import (
     sample_episodes,
     time_varying_linear_policy,
 )
-from benchmarl_gaingain.lr_schedule import lr_decay_callbacks
+from benchmarl_gaingain.lr_schedule import GainReadoutLr, lr_decay_callbacks
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
@@ -192,6 +192,9 @@ class Settings:
     # diverged at this lr and did worse at 1e-3 (+23% against +18% at 8000 episodes;
     # results/lqr/README.md), so the default stays None.
     gain_layer_width: Optional[int] = None
+    # That layer's read-out D_W learns at this fraction of lr (lr_schedule.GainReadoutLr): a gain
+    # read out of 64 features moves up to 64 times further per Adam step than one of 1 feature.
+    gain_readout_lr_fraction: float = 1.0
     # Ours learns its exploration scale (eq:stochastic_regulator), or keeps scale_mapping's value
     # at 0 throughout (AttentionGainConfig.learn_scale=False). PPO's clipped ratio bounds how far
     # the mean moves per update relative to the scale, so a scale that shrinks may stall it; the
@@ -439,6 +442,8 @@ def run_attention_gain(task: GainGainClass, settings: Settings, seed: int) -> Me
     trace = TrainingTrace()
     decay_start = settings.lr_decay_start_episode // settings.episodes_per_batch
     callbacks = [curve, trace, *lr_decay_callbacks(settings.rl_iterations, settings.lr_final_fraction, decay_start)]
+    if settings.gain_readout_lr_fraction != 1.0:
+        callbacks.append(GainReadoutLr(settings.gain_readout_lr_fraction))
     with tempfile.TemporaryDirectory() as save_folder:  # BenchMARL's run folder holds nothing we keep
         mappo_experiment(task, settings, seed, save_folder, callbacks).run()
     return MethodRun(

@@ -45,6 +45,10 @@ VARIANTS: Dict[str, dict] = {
     # at lr 5e-3 it diverged: results/lqr/ours_known_wide)
     "gain_layer_64_lr_1e-3": dict(gain_layer_width=64, lr=1e-3),
     "gain_layer_64_lr_2e-3": dict(gain_layer_width=64, lr=2e-3),
+    # ... and at 5e-3 with only its read-out D_W slowed (lr_schedule.GainReadoutLr): a gain read
+    # out of 64 features moves up to 64 times further per Adam step than one of 1 feature
+    "gain_layer_64_readout_lr_div8": dict(gain_layer_width=64, gain_readout_lr_fraction=1 / 8),
+    "gain_layer_64_readout_lr_div64": dict(gain_layer_width=64, gain_readout_lr_fraction=1 / 64),
     # the exploration scale held at its initial 0.005: does a shrinking scale stall PPO's steps?
     "fixed_scale": dict(learn_scale=False),
     # each batch reused for more epochs: with 25 episodes per batch the critic explains 0.8-0.99
@@ -112,7 +116,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         rows.append(dict(
             variant=name, **{k: getattr(settings, k) for k in ("lr", "reward_scale", "scale_mapping", "episodes_per_batch",
                                                                 "epochs", "minibatches", "lmbda",
-                                                                "gain_layer_width", "learn_scale", "reward_split")},
+                                                                "gain_layer_width", "gain_readout_lr_fraction",
+                                                                "learn_scale", "reward_split")},
             episodes=budget, iterations=settings.rl_iterations,
             final_cost=float(run.evaluation.costs.mean()), gap_to_reference=gap["gap"],
             gap_to_reference_se=gap["standard_error"], best_cost_on_curve=min(run.costs),
