@@ -63,7 +63,9 @@ class GainReadoutLr(Callback):
     Why: Adam moves each weight by about lr per step, so a gain read out of ``gain_layer_width``
     features moves up to that many times further per step than one read out of a single
     feature (results/lqr/README.md). At setup, each group's actor optimizer ("loss_objective")
-    gets a second parameter group holding D_W's weight and bias; the critic is unchanged."""
+    gets a second parameter group holding D_W's weight and bias; the critic is unchanged.
+    With ``zero_init_gains`` D_W starts at zero, and then only D_W gets a gradient until it
+    moves: a small fraction slows the whole start (on the LQR game, 1/8 never left zero control)."""
 
     # a key of the loss's flattened actor parameters, e.g. "module.0.module.gain_net.layers.1.output.weight"
     _LAYER = re.compile(r"(^|\.)gain_net\.layers\.(\d+)\.output\.(weight|bias)$")
@@ -88,6 +90,11 @@ class GainReadoutLr(Callback):
 
     def on_setup(self):
         for group, optimizers in self.experiment.optimizers.items():
+            if "loss_objective" not in optimizers:
+                raise ValueError(
+                    f"GainReadoutLr splits the actor optimizer of PPO's losses, 'loss_objective' "
+                    f"(MAPPO, IPPO); group {group!r} has the optimizers {sorted(optimizers)}"
+                )
             optimizer = optimizers["loss_objective"]
             readout = {id(p) for p in self.readout_parameters(group)}
             (params_group,) = optimizer.param_groups  # BenchMARL's one group per optimizer

@@ -5,7 +5,7 @@ import dataclasses
 
 import pytest
 import torch
-from benchmarl.algorithms import MappoConfig
+from benchmarl.algorithms import MaddpgConfig, MappoConfig
 from benchmarl.environments import VmasTask
 from benchmarl.experiment import Callback, Experiment
 from benchmarl.models import MlpConfig
@@ -118,3 +118,9 @@ def test_gain_readout_needs_an_attention_gain_actor_and_a_fraction(tmp_path):
         GainReadoutLr(0.0)
     with pytest.raises(ValueError, match="has no attention_gain layers.*model=attention_gain"):
         tiny_mappo_experiment(tmp_path, [GainReadoutLr(0.5)], model_config=MlpConfig.get_from_yaml())
+    task = VmasTask.SIMPLE_TAG.get_from_yaml()
+    task.config["max_steps"] = 10
+    with pytest.raises(ValueError, match=r"'loss_objective' \(MAPPO, IPPO\); group '\w+' has the optimizers \['loss_actor'"):
+        Experiment(task=task, algorithm_config=MaddpgConfig.get_from_yaml(), model_config=AttentionGainConfig.get_from_yaml(),
+                   critic_model_config=MlpConfig.get_from_yaml(), seed=0, config=tiny_experiment_config(tmp_path),
+                   callbacks=[GainReadoutLr(0.5)])

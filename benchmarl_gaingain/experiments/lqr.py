@@ -194,6 +194,8 @@ class Settings:
     gain_layer_width: Optional[int] = None
     # That layer's read-out D_W learns at this fraction of lr (lr_schedule.GainReadoutLr): a gain
     # read out of 64 features moves up to 64 times further per Adam step than one of 1 feature.
+    # At 1/8 with 64 features ours never left zero control (D_W starts at zero, and until it
+    # moves nothing before it gets a gradient; results/lqr/README.md), so it stays 1.0.
     gain_readout_lr_fraction: float = 1.0
     # Ours learns its exploration scale (eq:stochastic_regulator), or keeps scale_mapping's value
     # at 0 throughout (AttentionGainConfig.learn_scale=False). PPO's clipped ratio bounds how far
