@@ -3,10 +3,10 @@ at ``experiment.lr`` for the whole run, with one rate for every parameter."""
 
 from __future__ import annotations
 
-import re
-
 from benchmarl.experiment.callback import Callback
 from tensordict import TensorDictBase
+
+from benchmarl_gaingain.models.attention_gain import AttentionGain
 
 # The key a parameter group carries when it learns at a fraction of the experiment's lr
 # (GainReadoutLr); LinearLrDecay scales every group's rate by it.
@@ -67,9 +67,6 @@ class GainReadoutLr(Callback):
     With ``zero_init_gains`` D_W starts at zero, and then only D_W gets a gradient until it
     moves: a small fraction slows the whole start (on the LQR game, 1/8 never left zero control)."""
 
-    # a key of the loss's flattened actor parameters, e.g. "module.0.module.gain_net.layers.1.output.weight"
-    _LAYER = re.compile(r"(^|\.)gain_net\.layers\.(\d+)\.output\.(weight|bias)$")
-
     def __init__(self, fraction: float):
         super().__init__()
         if not 0.0 < fraction <= 1.0:
@@ -77,16 +74,18 @@ class GainReadoutLr(Callback):
         self.fraction = fraction
 
     def readout_parameters(self, group: str) -> list:
-        """D_W's weight and bias in the group's actor: the ``output`` of the highest layer index."""
-        params = self.experiment.losses[group].actor_network_params.flatten_keys()
-        matches = [(int(m.group(2)), key) for key in params.keys() if (m := self._LAYER.search(key))]
-        if not matches:
+        """D_W's weight and bias: the ``output`` map of the last layer of the group's actor's
+        attention_gain (the same tensors as its optimizer holds)."""
+        actor = self.experiment.algorithm.get_policy_for_loss(group)
+        models = [m for m in actor.modules() if isinstance(m, AttentionGain)]
+        if not models:
             raise ValueError(
-                f"GainReadoutLr: the actor of group {group!r} has no attention_gain layers "
-                f"(no parameter matching {self._LAYER.pattern!r}); it needs model=attention_gain"
+                f"GainReadoutLr: the actor of group {group!r} has no attention_gain layers; "
+                "it needs model=attention_gain"
             )
-        last = max(index for index, _ in matches)
-        return [params[key] for index, key in matches if index == last]
+        if len(models) > 1:
+            raise ValueError(f"GainReadoutLr: the actor of group {group!r} has {len(models)} attention_gain models; expected one")
+        return list(models[0].gain_net.layers[-1].output.parameters())
 
     def on_setup(self):
         for group, optimizers in self.experiment.optimizers.items():
