@@ -1,4 +1,5 @@
-"""Statistics over episodes: paired sign tests between architectures, intervals of means.
+"""Statistics over episodes: paired sign tests between architectures, Holm's correction over a
+family of them, intervals of means.
 
 A candidate architecture and a challenged one play the same role against a
 fixed opponent on E episodes that share initial conditions episode by episode,
@@ -6,7 +7,9 @@ so each episode is one paired observation. The per-episode metric is the
 cumulative number of catches. Two tie rules are reported (``TIE_RULES``): the
 sign test on the decisive (non-tied) episodes, the paper's test as its words
 and its reference (Smeeton's sign test) read, and the stricter all-episodes test
-in which a tie counts as a non-win.
+in which a tie counts as a non-win. Each test is at level alpha on its own (the
+paper counts rejected nulls that way); ``holm_adjusted`` says which of a family of
+them still reject when the family-wise error is held at alpha.
 """
 
 from dataclasses import asdict, dataclass
@@ -17,6 +20,7 @@ import numpy as np
 import torch
 from scipy import stats as scipy_stats
 from scipy.stats import binomtest
+from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.proportion import proportion_confint
 
 ROLES = ("pursuer", "evader")
@@ -212,6 +216,22 @@ def paired_test(candidate_metric, challenged_metric, role, alpha=0.05):
     """Sign test of the candidate against the challenged architecture in ``role``."""
     wins, losses, ties = paired_outcomes(candidate_metric, challenged_metric, role)
     return sign_test(wins, losses, alpha=alpha, ties=ties)
+
+
+def holm_adjusted(p_values, alpha=0.05) -> Tuple[np.ndarray, np.ndarray]:
+    """Holm's step-down correction of one family of tests: ``(adjusted p-values, rejected)``,
+    rejected where the adjusted p-value is <= ``alpha``, which bounds the probability of any
+    false rejection in the family by ``alpha`` whatever the dependence between the tests."""
+    p = _as_1d_array("p_values", p_values).astype(float)
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
+    if not ((p >= 0) & (p <= 1)).all():
+        raise ValueError(f"p_values must lie in [0, 1], got {p[~((p >= 0) & (p <= 1))].tolist()}")
+    if p.size == 0:
+        return p, np.zeros(0, dtype=bool)
+    _, adjusted, _, _ = multipletests(p, alpha=alpha, method="holm")
+    # the decision from the adjusted values with <=, as each test's own rejection
+    return adjusted, adjusted <= alpha
 
 
 def confidence_interval(values: np.ndarray, confidence: float = CONFIDENCE) -> Tuple[float, float]:

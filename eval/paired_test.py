@@ -65,7 +65,7 @@ from tqdm import tqdm  # noqa: E402
 from benchmarl_gaingain.evaluation import compare_role, compare_to_reference, exploration_scales, game_of, game_roles, load_policy_folder, RANDOM_OPPONENTS_SEED_OFFSET  # noqa: E402
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, json_safe, OutputExistsError, write_json  # noqa: E402
 from benchmarl_gaingain.policy_io import LoadedPolicy, load_group_policy, random_like, random_teams, sampled_like, untrained_like  # noqa: E402
-from benchmarl_gaingain.stats import TIE_RULES  # noqa: E402
+from benchmarl_gaingain.stats import holm_adjusted, TIE_RULES  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
@@ -89,6 +89,11 @@ BASELINES: Dict[str, Tuple[Callable[[LoadedPolicy, int], LoadedPolicy], Callable
     "random": (random_like, lambda architecture: "random"),
     "sampled": (sampled_like, lambda architecture: f"sampled {architecture}"),
 }
+# Each test rejects at alpha on its own, as the paper counts; these columns say which of the paper's
+# 12 (the headline rows, one family) still reject under Holm's correction (stats.holm_adjusted).
+HOLM_COLUMNS = {tie: (f"{prefix}headline_holm_p_value", f"{prefix}headline_holm_rejected")
+                for tie, prefix in (("decisive", ""), ("all_episodes", "all_episodes_"))}
+P_VALUE_COLUMNS = {"decisive": "p_value", "all_episodes": "all_episodes_p_value"}
 # Opponents of the reference tests: each architecture's own trained teams, or every architecture's and random ones.
 REFERENCE_OPPONENTS = ("own", "all")
 
@@ -209,7 +214,8 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
                 "opponent_frames": "/".join(str(opponent.frames) for opponent in opponents),  # one per fixed team
             }
         )
-    table = pd.DataFrame(rows)
+    table = with_headline_holm(pd.DataFrame(rows))
+    alpha = float(table["alpha"].iloc[0])
     write_table(table, out / "paired_tests.csv")
     write_json(
         out / "paired_tests.json",
@@ -226,12 +232,33 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
             "headline_comparisons": int(table["headline"].sum()),
             "headline_rejected": int(table.loc[table["headline"], "rejected"].sum()),
             "headline_rejected_all_episodes": int(table.loc[table["headline"], "all_episodes_rejected"].sum()),
+            # the same counts with Holm's correction within each family: the paper's 12, and all comparisons
+            "headline_rejected_holm": int(table[HOLM_COLUMNS["decisive"][1]].sum()),
+            "headline_rejected_all_episodes_holm": int(table[HOLM_COLUMNS["all_episodes"][1]].sum()),
+            "rejected_holm": int(holm_adjusted(table["p_value"], alpha)[1].sum()),
+            "rejected_all_episodes_holm": int(holm_adjusted(table["all_episodes_p_value"], alpha)[1].sum()),
+            "alpha": alpha,
             "tie_rules": {"rejected": TIE_RULES["decisive"], "rejected_all_episodes": TIE_RULES["all_episodes"]},
             "comparisons": len(table),
             "versions": package_versions(),
         },
     )
     plot(table, out / "paired_tests.png", f"{folder.name}: {LABELS[ours]} vs challenged ({episodes} paired episodes)", ours)
+    return table
+
+
+def with_headline_holm(table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with :data:`HOLM_COLUMNS`: Holm's adjusted p-value and decision of each of the
+    paper's 12 under each tie rule, the 12 as one family (NaN and False on the other rows)."""
+    alphas = table["alpha"].unique()
+    if len(alphas) != 1:
+        raise ValueError(f"the comparisons of one table must share alpha, got {sorted(float(a) for a in alphas)}")
+    table = table.copy()
+    headline = table["headline"].to_numpy(dtype=bool)
+    for tie, (p_column, rejected_column) in HOLM_COLUMNS.items():
+        adjusted, rejected = holm_adjusted(table.loc[headline, P_VALUE_COLUMNS[tie]], float(alphas[0]))
+        table[p_column], table[rejected_column] = float("nan"), False
+        table.loc[headline, p_column], table.loc[headline, rejected_column] = adjusted, rejected
     return table
 
 
@@ -308,24 +335,39 @@ def plot(table: pd.DataFrame, path: Path, title: str, ours: str = CANDIDATE) -> 
     architecture) row and fixed opponent column, each cell with both tie rules and the Wilson
     interval of the decisive-episodes rate."""
     name = LABELS[ours]
-    plot_grid(table, path, title, ("role", "challenged"), f"win rate of {name}, ties excluded; * p < 0.05",
+    plot_grid(table, path, title, ("role", "challenged"), f"win rate of {name}, ties excluded; {star_rule(table)}",
               row_label=lambda role, challenged: f"{name} {role}\nvs {LABELS.get(challenged, challenged)}", intervals=True)
+
+
+def star_rule(table: pd.DataFrame) -> str:
+    """What the stars of :func:`cell_labels` mean for ``table``."""
+    rule = f"* p <= {table['alpha'].iloc[0]:g} one-sided, each test on its own" if "alpha" in table else "* H0 rejected"
+    return rule + ("; ** also with Holm's correction over the paper's 12" if HOLM_COLUMNS["decisive"][1] in table else "")
 
 
 def cell_labels(table: pd.DataFrame, index: Tuple[str, str] = ("role", "candidate"), intervals: bool = False) -> Dict[Tuple[int, int], str]:
     """"0.83*" over "(0.61)" per (row, column) of the ``index`` x opponent grid of a table: the win
-    rate with ties excluded, then with ties as non-wins, each starred where it rejects H0, and with
+    rate with ties excluded, then with ties as non-wins, each starred where it rejects H0 (twice
+    where it also rejects with Holm's correction, for tables with :data:`HOLM_COLUMNS`), and with
     ``intervals`` the Wilson interval of the first below; opponents a policy did not meet (with
     --reference-opponents own, every other architecture's) stay blank."""
     def grid(column):
         return table.pivot_table(index=list(index), columns="opponent", values=column, sort=False, dropna=False)
 
-    rates, rejected = grid("win_rate"), grid("rejected")
-    all_rates, all_rejected = grid("all_episodes_win_rate"), grid("all_episodes_rejected")
+    def flags(column):  # 0 or 1 per cell, 0 where the policy did not meet that opponent
+        return grid(column).fillna(0).astype(int)
+
+    def stars(tie):  # 0, 1 or 2 per cell
+        rejected = flags("rejected" if tie == "decisive" else "all_episodes_rejected")
+        holm = HOLM_COLUMNS[tie][1]
+        return rejected + flags(holm) if holm in table else rejected
+
+    rates, all_rates = grid("win_rate"), grid("all_episodes_win_rate")
+    rejected, all_rejected = stars("decisive"), stars("all_episodes")
     lows, highs = (grid("ci_low"), grid("ci_high")) if intervals else (None, None)
     def label(frame, stars, row, column):  # no decisive episode: no decisive rate
         value = frame.iat[row, column]
-        return ("n/a" if pd.isna(value) else f"{value:.2f}") + ("*" if stars.iat[row, column] == 1 else "")
+        return ("n/a" if pd.isna(value) else f"{value:.2f}") + "*" * int(stars.iat[row, column])
 
     def interval(row, column):
         low, high = lows.iat[row, column], highs.iat[row, column]
@@ -342,7 +384,7 @@ def cell_labels(table: pd.DataFrame, index: Tuple[str, str] = ("role", "candidat
 
 def plot_reference(table: pd.DataFrame, path: Path, title: str) -> None:
     """Win rate of each trained policy (row) over its reference player, per fixed opponent (column)."""
-    plot_grid(table, path, title, ("role", "candidate"), "win rate of the trained policy, ties excluded; * p < 0.05",
+    plot_grid(table, path, title, ("role", "candidate"), f"win rate of the trained policy, ties excluded; {star_rule(table)}",
               row_label=lambda role, candidate: f"{LABELS.get(candidate, candidate)} {role}", intervals=False)
 
 
@@ -475,9 +517,12 @@ def main() -> None:
         table = run_all(folder, args.episodes, args.seed, out, policies)
         print(table[["role", "challenged", "opponent", "wins", "losses", "ties", "win_rate", "p_value", "rejected",
                      "all_episodes_win_rate", "all_episodes_p_value", "all_episodes_rejected"]].to_string(index=False))
+        alpha = float(table["alpha"].iloc[0])
         for name, part in (("all comparisons", table), ("the paper's 12", table[table["headline"]])):
-            print(f"{folder}, {name}: {int(part['rejected'].sum())} of {len(part)} nulls rejected "
-                  f"({TIE_RULES['decisive']}); {int(part['all_episodes_rejected'].sum())} of {len(part)} "
+            holm = {tie: int(holm_adjusted(part[column], alpha)[1].sum()) for tie, column in P_VALUE_COLUMNS.items()}
+            print(f"{folder}, {name}: {int(part['rejected'].sum())} of {len(part)} nulls rejected at {alpha} each, "
+                  f"{holm['decisive']} with Holm's correction ({TIE_RULES['decisive']}); "
+                  f"{int(part['all_episodes_rejected'].sum())} and {holm['all_episodes']} of {len(part)} "
                   f"({TIE_RULES['all_episodes']})")
         metric = game_of(folder_task(policies)).metric_name
         means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]

@@ -7,7 +7,7 @@ import torch
 from benchmarl.algorithms import MappoConfig
 from benchmarl.models import MlpConfig
 
-from benchmarl_gaingain.evaluation import compare, compare_role, game_roles, play, play_role
+from benchmarl_gaingain.evaluation import compare, compare_role, game_roles, play, play_role, rollout_steps
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
@@ -53,6 +53,21 @@ def test_comparison_counts_every_episode_once(policies):
     r = comparison.result
     assert r.wins + r.losses + r.ties == 20
     assert comparison.to_row()["candidate"] == "attention_gain" and comparison.to_row()["challenged"] == "mlp"
+
+
+def test_paired_games_start_every_episode_from_the_same_state_whoever_plays(policies):
+    ours, mlp = policies["attention_gain"], policies["mlp"]
+    # the same evaders against two different pursuer policies, as in one comparison of paired_test
+    with_ours = rollout_steps([ours["adversary"], mlp["agent"]], episodes=8, seed=3)
+    with_mlp = rollout_steps([mlp["adversary"], mlp["agent"]], episodes=8, seed=3)
+    for group in ("adversary", "agent"):
+        first, second = with_ours[group, "observation"][:, 0], with_mlp[group, "observation"][:, 0]
+        assert torch.equal(first, second)  # bit for bit, in every episode
+        assert not torch.equal(first[0], first[1])  # and the episodes differ from each other
+    # the pairing is of initial conditions only: the two pursuer policies then act differently
+    assert not torch.equal(with_ours["adversary", "action"], with_mlp["adversary", "action"])
+    other_seed = rollout_steps([ours["adversary"], mlp["agent"]], episodes=8, seed=4)
+    assert not torch.equal(other_seed["agent", "observation"][:, 0], with_ours["agent", "observation"][:, 0])
 
 
 def test_role_mismatch_names_the_file(policies):

@@ -64,6 +64,27 @@ def test_all_comparisons_write_table_json_and_figure(policy_folder, tmp_path):
     assert len(saved) == 12 and (tmp_path / "paired_tests.png").stat().st_size > 0
     summary = strict_json((tmp_path / "paired_tests.json").read_text())
     assert summary["comparisons"] == 12 and summary["episodes"] == 6 and "versions" in summary
+    # no global MLP here: all 12 are the paper's, one Holm family, never rejecting more than alone
+    assert (saved["headline_holm_p_value"] >= saved["p_value"]).all()
+    assert not (saved["headline_holm_rejected"] & ~saved["rejected"]).any()
+    assert summary["headline_rejected_holm"] == summary["rejected_holm"] == int(saved["headline_holm_rejected"].sum())
+    assert summary["alpha"] == 0.05
+
+
+def test_holm_columns_take_the_papers_12_as_one_family(tmp_path):
+    paired_test = load_script()
+    # three headline rows and one extra row (a local MLP): the extra row is not in the family
+    p_values = [0.01, 0.04, 0.03, 0.001]
+    table = pd.DataFrame({"headline": [True, True, True, False], "alpha": 0.05, "p_value": p_values,
+                          "all_episodes_p_value": [0.02, 0.2, 0.01, 0.5]})
+    holm = paired_test.with_headline_holm(table)
+    assert holm["headline_holm_p_value"].iloc[:3].tolist() == pytest.approx([0.03, 0.06, 0.06])
+    assert holm["headline_holm_rejected"].tolist() == [True, False, False, False]
+    assert holm["all_episodes_headline_holm_p_value"].iloc[:3].tolist() == pytest.approx([0.04, 0.2, 0.03])
+    assert holm["all_episodes_headline_holm_rejected"].tolist() == [True, False, True, False]
+    assert pd.isna(holm["headline_holm_p_value"].iloc[3]) and table["p_value"].tolist() == p_values  # not in place
+    with pytest.raises(ValueError, match=r"must share alpha, got \[0.01, 0.05\]"):
+        paired_test.with_headline_holm(table.assign(alpha=[0.05, 0.05, 0.01, 0.05]))
 
 
 def test_the_relay_variant_is_the_candidate_when_asked_and_writes_a_folder_of_its_own(policy_folder, tmp_path, monkeypatch):
@@ -387,3 +408,9 @@ def test_the_main_heatmap_cells_carry_the_wilson_interval_of_the_decisive_rate(t
     }
     paired_test.plot(table, tmp_path / "paired_tests.png", "ours vs challenged")
     assert (tmp_path / "paired_tests.png").stat().st_size > 0
+    # a second star where the test also rejects with Holm's correction over the paper's 12
+    holm = table.assign(alpha=0.05, headline=True, headline_holm_rejected=[True, False, False, False],
+                        all_episodes_headline_holm_rejected=[False, False, True, False])
+    assert paired_test.cell_labels(holm, ("role", "challenged"), intervals=True)[0, 0] == "0.58**\n(0.55*)\n[0.54, 0.62]"
+    assert paired_test.cell_labels(holm, ("role", "challenged"))[1, 0] == "0.60*\n(0.57**)"
+    assert paired_test.star_rule(holm) == "* p <= 0.05 one-sided, each test on its own; ** also with Holm's correction over the paper's 12"

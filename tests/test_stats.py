@@ -8,6 +8,7 @@ from benchmarl_gaingain.stats import (
     PairedTestResult,
     confidence_interval,
     cumulative_catches,
+    holm_adjusted,
     paired_outcomes,
     paired_test,
     sign_test,
@@ -192,6 +193,31 @@ def test_alpha_sets_interval_level_and_decision():
     z = 2.5758293035489004  # Phi^-1(0.995)
     lo, hi = wilson_by_hand(60, 100, z=z)
     assert (res.ci_low, res.ci_high) == pytest.approx((lo, hi), rel=1e-9)
+
+
+def test_holm_adjusted_p_values_by_hand():
+    # sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1: 0.02, 0.03, 0.06, 0.04, then made
+    # non-decreasing in that order (0.04 -> 0.06), and put back in the given order
+    adjusted, rejected = holm_adjusted([0.01, 0.04, 0.03, 0.005], alpha=0.05)
+    assert adjusted == pytest.approx([0.03, 0.06, 0.06, 0.02], rel=1e-12)
+    assert rejected.tolist() == [True, False, False, True]
+    # 0.04 rejects on its own at 0.05 but not in this family; an adjusted value of exactly alpha rejects
+    assert holm_adjusted([0.025, 0.5], alpha=0.05)[1].tolist() == [True, False]
+    assert holm_adjusted([0.9], alpha=0.05)[0] == pytest.approx([0.9])  # a family of one is not corrected
+    assert holm_adjusted([0.6, 0.7, 0.8])[0] == pytest.approx([1.0, 1.0, 1.0])  # capped at 1
+    empty, none = holm_adjusted([])
+    assert empty.size == 0 and none.size == 0
+
+
+@pytest.mark.parametrize("p_values, alpha, message", [
+    ([0.01, 1.2], 0.05, r"p_values must lie in \[0, 1\], got \[1.2\]"),
+    ([0.01, float("nan")], 0.05, r"p_values must lie in \[0, 1\], got \[nan\]"),
+    ([[0.01, 0.2]], 0.05, "p_values must be 1-D"),
+    ([0.01], 0.0, r"alpha must be in \(0, 1\), got 0.0"),
+])
+def test_holm_adjusted_refuses_bad_input(p_values, alpha, message):
+    with pytest.raises(ValueError, match=message):
+        holm_adjusted(p_values, alpha=alpha)
 
 
 def test_no_decisive_episodes():
