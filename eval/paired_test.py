@@ -335,7 +335,7 @@ def plot(table: pd.DataFrame, path: Path, title: str, ours: str = CANDIDATE) -> 
     architecture) row and fixed opponent column, each cell with both tie rules and the Wilson
     interval of the decisive-episodes rate."""
     name = LABELS[ours]
-    plot_grid(table, path, title, ("role", "challenged"), f"win rate of {name}, ties excluded; {star_rule(table)}",
+    plot_grid(table, path, title, ("role", "challenged"), f"win rate of {name}, ties excluded",
               row_label=lambda role, challenged: f"{name} {role}\nvs {LABELS.get(challenged, challenged)}", intervals=True)
 
 
@@ -384,7 +384,7 @@ def cell_labels(table: pd.DataFrame, index: Tuple[str, str] = ("role", "candidat
 
 def plot_reference(table: pd.DataFrame, path: Path, title: str) -> None:
     """Win rate of each trained policy (row) over its reference player, per fixed opponent (column)."""
-    plot_grid(table, path, title, ("role", "candidate"), f"win rate of the trained policy, ties excluded; {star_rule(table)}",
+    plot_grid(table, path, title, ("role", "candidate"), "win rate of the trained policy, ties excluded",
               row_label=lambda role, candidate: f"{LABELS.get(candidate, candidate)} {role}", intervals=False)
 
 
@@ -401,11 +401,11 @@ def plot_grid(
     ax.set_yticks(range(rates.shape[0]), [row_label(*key) for key in rates.index], fontsize=8)
     fig.colorbar(image, ax=ax, label=colour_label)
     ax.set_title(title, fontsize=10)
-    legend = f"top: {TIE_RULES['decisive']}\n({'middle' if intervals else 'bottom'}): {TIE_RULES['all_episodes']}"
+    legend = f"top: {TIE_RULES['decisive']}\n({'middle' if intervals else 'bottom'}): {TIE_RULES['all_episodes']}\n{star_rule(table)}"
     if intervals:
         legend += "\n[bottom]: Wilson 95% interval of the top rate"
     fig.text(0.01, 0.01, legend, fontsize=6, va="bottom")
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     with atomic_path(path) as partial:
         fig.savefig(partial, dpi=120)
     plt.close(fig)
