@@ -16,7 +16,9 @@ breaches, a defence-side team with fewer (``benchmarl_gaingain/evaluation.py``).
 candidate does not win more than it loses" is tested one-sided (scipy.stats.binomtest), with a
 Wilson interval on the win rate, under both tie rules (``stats.TIE_RULES``): ties excluded (the
 sign test on decisive episodes, the paper's) and ties as non-wins (wins of all episodes); every
-table has both, every figure shows both and prints the rules. ``--all`` runs, for every role,
+table has both, every figure shows both and prints the rules. Each test is at alpha on its own,
+as the paper counts rejections; the paper's 12 are also corrected as one family with Holm's
+method (columns ``headline_holm_*``, JSON ``*_holm`` counts, ``**`` in the figure). ``--all`` runs, for every role,
 ours against each challenged architecture with the other roles played by each architecture, and
 writes paired_tests.csv, paired_tests.json and paired_tests.png. A folder inside ./policies/
 writes under results/simple_tag/<its path below policies/> (policies/mappo ->
