@@ -225,8 +225,9 @@ def holm_adjusted(p_values, alpha=0.05) -> Tuple[np.ndarray, np.ndarray]:
     p = _as_1d_array("p_values", p_values).astype(float)
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
-    if not ((p >= 0) & (p <= 1)).all():
-        raise ValueError(f"p_values must lie in [0, 1], got {p[~((p >= 0) & (p <= 1))].tolist()}")
+    valid = (p >= 0) & (p <= 1)  # False for NaN too
+    if not valid.all():
+        raise ValueError(f"p_values must lie in [0, 1], got {p[~valid].tolist()}")
     if p.size == 0:
         return p, np.zeros(0, dtype=bool)
     _, adjusted, _, _ = multipletests(p, alpha=alpha, method="holm")

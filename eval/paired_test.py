@@ -95,7 +95,8 @@ BASELINES: Dict[str, Tuple[Callable[[LoadedPolicy, int], LoadedPolicy], Callable
 # 12 (the headline rows, one family) still reject under Holm's correction (stats.holm_adjusted).
 HOLM_COLUMNS = {tie: (f"{prefix}headline_holm_p_value", f"{prefix}headline_holm_rejected")
                 for tie, prefix in (("decisive", ""), ("all_episodes", "all_episodes_"))}
-P_VALUE_COLUMNS = {"decisive": "p_value", "all_episodes": "all_episodes_p_value"}
+# Each tie rule's per-test columns of a table: (p-value, rejected at alpha on its own).
+TEST_COLUMNS = {"decisive": ("p_value", "rejected"), "all_episodes": ("all_episodes_p_value", "all_episodes_rejected")}
 # Opponents of the reference tests: each architecture's own trained teams, or every architecture's and random ones.
 REFERENCE_OPPONENTS = ("own", "all")
 
@@ -218,6 +219,7 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
         )
     table = with_headline_holm(pd.DataFrame(rows))
     alpha = float(table["alpha"].iloc[0])
+    headline_counts = rejection_counts(table[table["headline"]], alpha)
     write_table(table, out / "paired_tests.csv")
     write_json(
         out / "paired_tests.json",
@@ -228,17 +230,12 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
             "architectures": list(everyone),
             "episodes": episodes,
             "seed": seed,
-            "rejected": int(table["rejected"].sum()),
-            "rejected_all_episodes": int(table["all_episodes_rejected"].sum()),
+            # all comparisons as one family, then the paper's 12 (headline_*): each test on its own
+            # and with Holm's correction within the family
+            **rejection_counts(table, alpha),
             "headline_architectures": list(headline),
             "headline_comparisons": int(table["headline"].sum()),
-            "headline_rejected": int(table.loc[table["headline"], "rejected"].sum()),
-            "headline_rejected_all_episodes": int(table.loc[table["headline"], "all_episodes_rejected"].sum()),
-            # the same counts with Holm's correction within each family: the paper's 12, and all comparisons
-            "headline_rejected_holm": int(table[HOLM_COLUMNS["decisive"][1]].sum()),
-            "headline_rejected_all_episodes_holm": int(table[HOLM_COLUMNS["all_episodes"][1]].sum()),
-            "rejected_holm": int(holm_adjusted(table["p_value"], alpha)[1].sum()),
-            "rejected_all_episodes_holm": int(holm_adjusted(table["all_episodes_p_value"], alpha)[1].sum()),
+            **{f"headline_{key}": count for key, count in headline_counts.items()},
             "alpha": alpha,
             "tie_rules": {"rejected": TIE_RULES["decisive"], "rejected_all_episodes": TIE_RULES["all_episodes"]},
             "comparisons": len(table),
@@ -247,6 +244,17 @@ def run_all(folder: Path, episodes: int, seed: int, out: Path, policies: Optiona
     )
     plot(table, out / "paired_tests.png", f"{folder.name}: {LABELS[ours]} vs challenged ({episodes} paired episodes)", ours)
     return table
+
+
+def rejection_counts(family: pd.DataFrame, alpha: float) -> Dict[str, int]:
+    """Nulls rejected among the ``family`` of comparisons under each tie rule, each test at
+    ``alpha`` on its own and with Holm's correction over the family."""
+    counts = {}
+    for tie, (p_column, rejected_column) in TEST_COLUMNS.items():
+        key = "rejected" if tie == "decisive" else f"rejected_{tie}"
+        counts[key] = int(family[rejected_column].sum())
+        counts[f"{key}_holm"] = int(holm_adjusted(family[p_column], alpha)[1].sum())
+    return counts
 
 
 def with_headline_holm(table: pd.DataFrame) -> pd.DataFrame:
@@ -258,7 +266,7 @@ def with_headline_holm(table: pd.DataFrame) -> pd.DataFrame:
     table = table.copy()
     headline = table["headline"].to_numpy(dtype=bool)
     for tie, (p_column, rejected_column) in HOLM_COLUMNS.items():
-        adjusted, rejected = holm_adjusted(table.loc[headline, P_VALUE_COLUMNS[tie]], float(alphas[0]))
+        adjusted, rejected = holm_adjusted(table.loc[headline, TEST_COLUMNS[tie][0]], float(alphas[0]))
         table[p_column], table[rejected_column] = float("nan"), False
         table.loc[headline, p_column], table.loc[headline, rejected_column] = adjusted, rejected
     return table
@@ -360,7 +368,7 @@ def cell_labels(table: pd.DataFrame, index: Tuple[str, str] = ("role", "candidat
         return grid(column).fillna(0).astype(int)
 
     def stars(tie):  # 0, 1 or 2 per cell
-        rejected = flags("rejected" if tie == "decisive" else "all_episodes_rejected")
+        rejected = flags(TEST_COLUMNS[tie][1])
         holm = HOLM_COLUMNS[tie][1]
         return rejected + flags(holm) if holm in table else rejected
 
@@ -521,10 +529,10 @@ def main() -> None:
                      "all_episodes_win_rate", "all_episodes_p_value", "all_episodes_rejected"]].to_string(index=False))
         alpha = float(table["alpha"].iloc[0])
         for name, part in (("all comparisons", table), ("the paper's 12", table[table["headline"]])):
-            holm = {tie: int(holm_adjusted(part[column], alpha)[1].sum()) for tie, column in P_VALUE_COLUMNS.items()}
-            print(f"{folder}, {name}: {int(part['rejected'].sum())} of {len(part)} nulls rejected at {alpha} each, "
-                  f"{holm['decisive']} with Holm's correction ({TIE_RULES['decisive']}); "
-                  f"{int(part['all_episodes_rejected'].sum())} and {holm['all_episodes']} of {len(part)} "
+            counts = rejection_counts(part, alpha)
+            print(f"{folder}, {name}: {counts['rejected']} of {len(part)} nulls rejected at {alpha} each, "
+                  f"{counts['rejected_holm']} with Holm's correction ({TIE_RULES['decisive']}); "
+                  f"{counts['rejected_all_episodes']} and {counts['rejected_all_episodes_holm']} of {len(part)} "
                   f"({TIE_RULES['all_episodes']})")
         metric = game_of(folder_task(policies)).metric_name
         means = [f"candidate_mean_{metric}", f"challenged_mean_{metric}"]
