@@ -49,6 +49,11 @@ VARIANTS: Dict[str, dict] = {
     # out of 64 features moves up to 64 times further per Adam step than one of 1 feature
     "gain_layer_64_readout_lr_div8": dict(gain_layer_width=64, gain_readout_lr_fraction=1 / 8),
     "gain_layer_64_readout_lr_div64": dict(gain_layer_width=64, gain_readout_lr_fraction=1 / 64),
+    # ... and narrower than 64 at 5e-3: an Adam step moves a gain read out of w features up to w
+    # times as far, so a few features may keep MAPPO's step stable and still leave the 1-feature
+    # layer's landscape, on which even the exact gradient stalls 29% above the optimum
+    "gain_layer_4": dict(gain_layer_width=4),
+    "gain_layer_8": dict(gain_layer_width=8),
     # the exploration scale held at its initial 0.005: does a shrinking scale stall PPO's steps?
     "fixed_scale": dict(learn_scale=False),
     # each batch reused for more epochs: with 25 episodes per batch the critic explains 0.8-0.99
