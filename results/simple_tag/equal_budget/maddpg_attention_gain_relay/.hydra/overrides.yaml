@@ -1,0 +1,7 @@
+- +sweep=simple_tag_3v3
+- algorithm=maddpg
+- model=attention_gain
+- model.relay_teammates=true
+- experiment.max_n_frames=500000
+- experiment.keep_checkpoints_num=2
+- experiment.exclude_buffer_from_checkpoint=true
