@@ -332,6 +332,31 @@ def test_a_resumed_per_size_run_plays_the_sizes_it_finished_and_trains_the_rest(
         navigation.scalability_per_size(settings, tmp_path / "other", policies, "x", resume=True)
 
 
+def test_a_diverged_compare_names_the_iteration_and_keeps_the_curve_until_a_rerun_replaces_it(registered, tmp_path, monkeypatch):
+    settings = navigation.Settings(iterations=2, envs=2, epochs=1, minibatch_size=100, evaluation_instances=2, ilqr_budgets=(1,))
+    results, policies = tmp_path / "results", tmp_path / "policies"
+    evaluate = navigation.IterationEvaluator.on_train_end
+
+    def poisoned(self, training_td, group):  # as a NaN gradient would leave it after iteration 2
+        if len(self.rows) == 2:
+            next(self.experiment.policy.parameters()).data[0] = float("nan")
+        evaluate(self, training_td, group)
+
+    monkeypatch.setattr(navigation.IterationEvaluator, "on_train_end", poisoned)
+    with pytest.raises(navigation.TrainingDiverged, match=r"after iteration 2 the policy's parameters .+ hold NaN or inf; "
+                       r"the last finite policy, iteration 1, cost / L\^2 "):
+        navigation.compare(settings, results, policies, command="diverging")
+    curve = pd.read_csv(results / "diverged_curve.csv")
+    assert list(curve.iteration) == [0, 1] and curve.normalized_cost_mean.gt(0).all()
+    record = strict_json((results / "diverged.json").read_text())
+    assert record["command"] == "diverging" and "after iteration 2" in record["error"]
+    assert not (results / "comparison.csv").exists() and not (policies / f"{GROUP}.pt").exists()
+
+    monkeypatch.setattr(navigation.IterationEvaluator, "on_train_end", evaluate)
+    navigation.compare(settings, results, policies, command="rerun")  # what --overwrite lets run here
+    assert sorted(path.name for path in results.iterdir()) == sorted(navigation.OUTPUT_FILES["compare"][:4])
+
+
 @pytest.mark.parametrize("name", sorted(navigation.SWEEP_VARIANTS))
 def test_every_sweep_variant_changes_settings_that_exist(name):
     changes = navigation.SWEEP_VARIANTS[name]

@@ -125,8 +125,10 @@ NOT_IN_A_SIZES_TRAINING = frozenset(
 RESULTS = Path("results/navigation")
 POLICIES = Path("policies/navigation")
 # What each experiment writes into the results folder (compare also writes <policy dir>/robots.pt).
+# What compare writes instead of its files when training diverges (the curve up to it).
+DIVERGED_FILES = ("diverged_curve.csv", "diverged.json")
 OUTPUT_FILES = {
-    "compare": ("comparison.csv", "comparison.png", "trajectories.png", "comparison.json"),
+    "compare": ("comparison.csv", "comparison.png", "trajectories.png", "comparison.json", *DIVERGED_FILES),
     "scalability": ("scalability.csv", "scalability.png", "scalability.json"),
     "scalability-per-size": ("scalability_per_size.csv", "scalability_per_size.png", "scalability_per_size.json"),
     "sweep": ("sweep.csv", "sweep.png", "sweep.json"),
@@ -272,9 +274,20 @@ def policy_actions(policy: TensorDictModuleBase, task: UnicycleNavigationClass) 
     return rollout[GROUP, "action"].to(DTYPE)
 
 
+class TrainingDiverged(RuntimeError):
+    """A MAPPO update left non-finite values in the policy's parameters; ``rows`` is the
+    evaluation curve up to the last finite policy."""
+
+    def __init__(self, message: str, rows: list[dict]):
+        super().__init__(message)
+        self.rows = rows
+
+
 class IterationEvaluator(Callback):
     """Scores the deterministic policy on the evaluation instances before training and after
-    every training iteration (on_train_end runs once per group, and there is one group)."""
+    every training iteration (on_train_end runs once per group, and there is one group).
+    Raises TrainingDiverged when an iteration left the policy non-finite (VMAS would otherwise
+    stop on a NaN action, with no word of the iteration or of the curve so far)."""
 
     def __init__(self, task: UnicycleNavigationClass, frames_per_iteration: int):
         super().__init__()
@@ -290,8 +303,16 @@ class IterationEvaluator(Callback):
         self._evaluate()
 
     def _evaluate(self):
-        self.plans = instance_plans(self.task, policy_actions(self.experiment.policy, self.task))
         iteration = len(self.rows)
+        broken = [name for name, value in self.experiment.policy.named_parameters() if not torch.isfinite(value).all()]
+        if broken:
+            last = f"; the last finite policy, iteration {iteration - 1}, cost / L^2 {self.rows[-1]['normalized_cost_mean']:.4g}" if self.rows else ""
+            raise TrainingDiverged(
+                f"MAPPO training diverged: after iteration {iteration} the policy's parameters "
+                f"{', '.join(broken[:3])}{', ...' if len(broken) > 3 else ''} hold NaN or inf{last}",
+                list(self.rows),
+            )
+        self.plans = instance_plans(self.task, policy_actions(self.experiment.policy, self.task))
         self.rows.append(
             {
                 "method": "attention_gain",
@@ -573,7 +594,15 @@ def compare(settings: Settings, results_dir: Path, policy_dir: Path, command: st
     instances and writes the comparison files."""
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as folder:
-        experiment, evaluator = train(settings, folder)
+        try:
+            experiment, evaluator = train(settings, folder)
+        except TrainingDiverged as diverged:
+            _write_table(pd.DataFrame(diverged.rows), results_dir / DIVERGED_FILES[0])
+            _write_json(results_dir / DIVERGED_FILES[1], command, settings, error=str(diverged),
+                        training_seconds=time.perf_counter() - start)
+            raise
+    for name in DIVERGED_FILES:  # a diverged run's files, replaced (--overwrite) by this run's
+        (results_dir / name).unlink(missing_ok=True)
     policy_file = export_group_policies(experiment, policy_dir)[GROUP]
     training_seconds = time.perf_counter() - start
 
