@@ -124,9 +124,9 @@ NOT_IN_A_SIZES_TRAINING = frozenset(
 )
 RESULTS = Path("results/navigation")
 POLICIES = Path("policies/navigation")
-# What each experiment writes into the results folder (compare also writes <policy dir>/robots.pt).
 # What compare writes instead of its files when training diverges (the curve up to it).
 DIVERGED_FILES = ("diverged_curve.csv", "diverged.json")
+# What each experiment writes into the results folder (compare also writes <policy dir>/robots.pt).
 OUTPUT_FILES = {
     "compare": ("comparison.csv", "comparison.png", "trajectories.png", "comparison.json", *DIVERGED_FILES),
     "scalability": ("scalability.csv", "scalability.png", "scalability.json"),
