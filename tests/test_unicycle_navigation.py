@@ -3,6 +3,7 @@ communication graph of the observations, batched instances, BenchMARL/hydra wiri
 experiment functions on a tiny setting."""
 
 import math
+import re
 from dataclasses import replace
 
 import pandas as pd
@@ -371,20 +372,42 @@ def test_resume_is_refused_outside_a_per_size_run_and_with_overwrite(arguments, 
     assert "--resume is an option of scalability-per-size alone, and not with --overwrite" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("final_fraction, expected", [(1.0, (1e-3, 1e-3, 1e-3)), (0.1, (1e-3, 5.5e-4, 1e-4))])
-def test_settings_lr_final_fraction_decays_the_experiments_learning_rate(registered, tmp_path, final_fraction, expected):
-    """Settings.lr_final_fraction reaches the optimizers of navigation's MAPPO run: linear over its
-    iterations from lr to that fraction of it; 1.0 keeps BenchMARL's constant rate."""
+@pytest.mark.parametrize(
+    "final_fraction, start, expected",
+    [(1.0, 0, (1e-3, 1e-3, 1e-3)), (0.1, 0, (1e-3, 5.5e-4, 1e-4)), (0.1, 1, (1e-3, 1e-3, 1e-4))],
+)
+def test_settings_lr_final_fraction_decays_the_experiments_learning_rate(
+    registered, tmp_path, final_fraction, start, expected
+):
+    """Settings.lr_final_fraction reaches the optimizers of navigation's MAPPO run: linear from
+    iteration lr_decay_start to the last, from lr to that fraction of it; 1.0 keeps BenchMARL's
+    constant rate."""
     from test_lr_schedule import LrRecorder
 
     settings = replace(navigation.FULL, iterations=3, envs=2, epochs=1, minibatch_size=100, lr=1e-3,
-                       lr_final_fraction=final_fraction)
+                       lr_final_fraction=final_fraction, lr_decay_start=start)
     task = navigation.UnicycleNavigationTask.UNICYCLE_NAVIGATION.get_task(navigation.game_config(settings, n_agents=2))
     recorder = LrRecorder()
     navigation.mappo_experiment(settings, task, str(tmp_path), [recorder]).run()
     steps_per_iteration = len(recorder.rates) // 3
     per_iteration = [recorder.rates[i * steps_per_iteration] for i in range(3)]
     assert per_iteration == [[pytest.approx(rate)] for rate in expected]
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--lr-final-fraction", "0"], r"--lr-final-fraction 0.0: expected a fraction in \(0, 1\]"),
+        (["--lr-decay-from-iteration", "5"], "--lr-decay-from-iteration needs --lr-final-fraction below 1"),
+        (["--lr-final-fraction", "0.1", "--iterations", "10", "--lr-decay-from-iteration", "10"],
+         "--lr-decay-from-iteration 10: expected fewer than the training iterations, 10"),
+    ],
+)
+def test_a_learning_rate_schedule_the_run_cannot_follow_is_refused_before_training(arguments, message, capsys, tmp_path):
+    with pytest.raises(SystemExit):
+        navigation.main(["compare", "--results-dir", str(tmp_path / "r"), "--policy-dir", str(tmp_path / "p"), *arguments])
+    assert re.search(message, capsys.readouterr().err)
+    assert not (tmp_path / "r").exists()
 
 
 @pytest.mark.parametrize("lmbda", [0.9, 1.0])

@@ -166,6 +166,11 @@ class Settings:
     # MAPPO's learning rate at the last iteration, as a fraction of lr (linear decay over the
     # run's iterations, lr_schedule.LinearLrDecay); 1.0 keeps it constant, BenchMARL's way.
     lr_final_fraction: float = 1.0
+    # Iterations at the constant rate before that decay begins (0: from the first). With the scale
+    # held the constant-rate curve flattens after iteration 250 and a 500-iteration run diverged
+    # after 314 (results/navigation/paper/README.md, compare_held_500): a late decay keeps the
+    # first iterations of compare_held_300 and makes the last steps small.
+    lr_decay_start: int = 0
     # Initial std of the actions before the tanh squashing (BenchMARL's default is 1.0): on 2-robot
     # grid games, 1.0 gave no improvement in 30k frames, 0.3 a third of the initial cost in 54k
     # frames; 0.1 with lr 3e-4 on the paper game (above).
@@ -455,7 +460,7 @@ def mappo_experiment(
     algorithm.scale_mapping = f"biased_softplus_{settings.exploration_scale}"
     model = AttentionGainConfig.get_from_yaml()
     model.learn_scale = settings.learn_scale
-    schedule = lr_decay_callbacks(settings.iterations, settings.lr_final_fraction)
+    schedule = lr_decay_callbacks(settings.iterations, settings.lr_final_fraction, settings.lr_decay_start)
     return Experiment(
         task=task,
         algorithm_config=algorithm,
@@ -952,6 +957,13 @@ def main(argv: Sequence[str]) -> None:
     parser.add_argument(
         "--variants", nargs="+", choices=list(SWEEP_VARIANTS), default=list(DEFAULT_SWEEP), help="sweep: the variants"
     )
+    parser.add_argument(
+        "--lr-final-fraction", type=float, help="MAPPO's last learning rate over its first (linear decay; default 1, constant)"
+    )
+    parser.add_argument(
+        "--lr-decay-from-iteration", type=int_at_least(0),
+        help="training iterations at the constant rate before that decay begins (default 0)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run")
     parser.add_argument(
         "--resume",
@@ -968,6 +980,19 @@ def main(argv: Sequence[str]) -> None:
         )
     if args.game is not None:
         settings = replace(settings, game=args.game)
+    if args.lr_final_fraction is not None:
+        if not 0.0 < args.lr_final_fraction <= 1.0:
+            parser.error(f"--lr-final-fraction {args.lr_final_fraction}: expected a fraction in (0, 1]")
+        settings = replace(settings, lr_final_fraction=args.lr_final_fraction)
+    if args.lr_decay_from_iteration is not None:
+        if settings.lr_final_fraction == 1.0:
+            parser.error("--lr-decay-from-iteration needs --lr-final-fraction below 1: the rate is constant without it")
+        if args.lr_decay_from_iteration >= settings.iterations:
+            parser.error(
+                f"--lr-decay-from-iteration {args.lr_decay_from_iteration}: expected fewer than the training "
+                f"iterations, {settings.iterations}"
+            )
+        settings = replace(settings, lr_decay_start=args.lr_decay_from_iteration)
     default_results, default_policies = default_dirs(settings.game, args.quick)
     results_dir = args.results_dir or default_results
     policy_dir = args.policy_dir or default_policies
