@@ -355,7 +355,8 @@ def test_a_diverged_compare_names_the_iteration_and_keeps_the_curve_until_a_reru
 
     monkeypatch.setattr(navigation.IterationEvaluator, "on_train_end", evaluate)
     navigation.compare(settings, results, policies, command="rerun")  # what --overwrite lets run here
-    assert sorted(path.name for path in results.iterdir()) == sorted(navigation.OUTPUT_FILES["compare"][:4])
+    written = set(navigation.OUTPUT_FILES["compare"]) - set(navigation.DIVERGED_FILES)
+    assert sorted(path.name for path in results.iterdir()) == sorted(written)
 
 
 @pytest.mark.parametrize("name", sorted(navigation.SWEEP_VARIANTS))
