@@ -3,6 +3,9 @@ at ``experiment.lr`` for the whole run, with one rate for every parameter."""
 
 from __future__ import annotations
 
+import argparse
+from typing import Optional
+
 from benchmarl.experiment.callback import Callback
 from tensordict import TensorDictBase
 
@@ -54,6 +57,27 @@ def lr_decay_callbacks(iterations: int, final_fraction: float, start_iteration: 
     if final_fraction == 1.0:
         return []
     return [LinearLrDecay(iterations, final_fraction, start_iteration)]
+
+
+def check_decay_arguments(
+    parser: argparse.ArgumentParser,
+    final_fraction: Optional[float],
+    decay_flag: str,
+    decay_from: Optional[int],
+    run_length: int,
+    run_length_name: str,
+) -> None:
+    """The command-line checks of ``--lr-final-fraction`` and of the flag (``decay_flag``) that
+    holds the decay's start, in the unit the experiment counts its run in (``run_length`` of
+    ``run_length_name``); ``parser.error`` names the wrong value, as LinearLrDecay would later."""
+    if final_fraction is not None and not 0.0 < final_fraction <= 1.0:
+        parser.error(f"--lr-final-fraction {final_fraction}: expected a fraction in (0, 1]")
+    if decay_from is None:
+        return
+    if (final_fraction or 1.0) == 1.0:
+        parser.error(f"{decay_flag} needs --lr-final-fraction below 1: the rate is constant without it")
+    if decay_from >= run_length:
+        parser.error(f"{decay_flag} {decay_from}: expected fewer than {run_length_name}, {run_length}")
 
 
 class GainReadoutLr(Callback):

@@ -396,17 +396,22 @@ def test_settings_lr_final_fraction_decays_the_experiments_learning_rate(
 
 
 @pytest.mark.parametrize(
-    "arguments, message",
+    "experiment, arguments, message",
     [
-        (["--lr-final-fraction", "0"], r"--lr-final-fraction 0.0: expected a fraction in \(0, 1\]"),
-        (["--lr-decay-from-iteration", "5"], "--lr-decay-from-iteration needs --lr-final-fraction below 1"),
-        (["--lr-final-fraction", "0.1", "--iterations", "10", "--lr-decay-from-iteration", "10"],
+        ("compare", ["--lr-final-fraction", "0"], r"--lr-final-fraction 0.0: expected a fraction in \(0, 1\]"),
+        ("compare", ["--lr-decay-from-iteration", "5"], "--lr-decay-from-iteration needs --lr-final-fraction below 1"),
+        ("compare", ["--lr-final-fraction", "0.1", "--iterations", "10", "--lr-decay-from-iteration", "10"],
          "--lr-decay-from-iteration 10: expected fewer than the training iterations, 10"),
+        # a sweep's variants run sweep_iterations (20), not compare's 100
+        ("sweep", ["--lr-final-fraction", "0.1", "--lr-decay-from-iteration", "50"],
+         f"--lr-decay-from-iteration 50: expected fewer than the training iterations, {navigation.FULL.sweep_iterations}"),
     ],
 )
-def test_a_learning_rate_schedule_the_run_cannot_follow_is_refused_before_training(arguments, message, capsys, tmp_path):
+def test_a_learning_rate_schedule_the_run_cannot_follow_is_refused_before_training(
+    experiment, arguments, message, capsys, tmp_path
+):
     with pytest.raises(SystemExit):
-        navigation.main(["compare", "--results-dir", str(tmp_path / "r"), "--policy-dir", str(tmp_path / "p"), *arguments])
+        navigation.main([experiment, "--results-dir", str(tmp_path / "r"), "--policy-dir", str(tmp_path / "p"), *arguments])
     assert re.search(message, capsys.readouterr().err)
     assert not (tmp_path / "r").exists()
 

@@ -101,7 +101,7 @@ from benchmarl_gaingain.experiments.lqr_model_based import (
     sample_episodes,
     time_varying_linear_policy,
 )
-from benchmarl_gaingain.lr_schedule import GainReadoutLr, lr_decay_callbacks
+from benchmarl_gaingain.lr_schedule import check_decay_arguments, GainReadoutLr, lr_decay_callbacks
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
@@ -642,23 +642,16 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--model-based-lr", type=float, help=f"backprop and reinforce: Adam's learning rate; default {SETTINGS['full'].model_based_lr}")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
-    if args.lr_final_fraction is not None and not 0.0 < args.lr_final_fraction <= 1.0:
-        parser.error(f"--lr-final-fraction {args.lr_final_fraction}: expected a fraction in (0, 1]")
-    if args.lr_decay_from_episode is not None and (args.lr_final_fraction or 1.0) == 1.0:
-        parser.error("--lr-decay-from-episode needs --lr-final-fraction below 1: the rate is constant without it")
-    if args.model_based_lr is not None and not args.model_based_lr > 0:
-        parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
     settings = SETTINGS["quick" if args.quick else "full"]
     if args.episode_budget is not None:
         settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
+    check_decay_arguments(parser, args.lr_final_fraction, "--lr-decay-from-episode", args.lr_decay_from_episode,
+                          settings.episode_budget, "the episode budget")
+    if args.model_based_lr is not None and not args.model_based_lr > 0:
+        parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
     if args.lr_final_fraction is not None:
         settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
     if args.lr_decay_from_episode is not None:
-        if args.lr_decay_from_episode >= settings.episode_budget:
-            parser.error(
-                f"--lr-decay-from-episode {args.lr_decay_from_episode}: expected fewer than the episode budget, "
-                f"{settings.episode_budget}"
-            )
         settings = dataclasses.replace(settings, lr_decay_start_episode=args.lr_decay_from_episode)
     if "gain_layer_width" in vars(args):
         settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)

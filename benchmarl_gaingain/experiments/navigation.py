@@ -93,7 +93,7 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
     trajectory_metrics,
     unicycle_step,
 )
-from benchmarl_gaingain.lr_schedule import lr_decay_callbacks
+from benchmarl_gaingain.lr_schedule import check_decay_arguments, lr_decay_callbacks
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
@@ -980,18 +980,13 @@ def main(argv: Sequence[str]) -> None:
         )
     if args.game is not None:
         settings = replace(settings, game=args.game)
+    # sweep trains each variant for sweep_iterations, the others for iterations (equal with --iterations)
+    run_length = settings.sweep_iterations if args.experiment == "sweep" else settings.iterations
+    check_decay_arguments(parser, args.lr_final_fraction, "--lr-decay-from-iteration", args.lr_decay_from_iteration,
+                          run_length, "the training iterations")
     if args.lr_final_fraction is not None:
-        if not 0.0 < args.lr_final_fraction <= 1.0:
-            parser.error(f"--lr-final-fraction {args.lr_final_fraction}: expected a fraction in (0, 1]")
         settings = replace(settings, lr_final_fraction=args.lr_final_fraction)
     if args.lr_decay_from_iteration is not None:
-        if settings.lr_final_fraction == 1.0:
-            parser.error("--lr-decay-from-iteration needs --lr-final-fraction below 1: the rate is constant without it")
-        if args.lr_decay_from_iteration >= settings.iterations:
-            parser.error(
-                f"--lr-decay-from-iteration {args.lr_decay_from_iteration}: expected fewer than the training "
-                f"iterations, {settings.iterations}"
-            )
         settings = replace(settings, lr_decay_start=args.lr_decay_from_iteration)
     default_results, default_policies = default_dirs(settings.game, args.quick)
     results_dir = args.results_dir or default_results
