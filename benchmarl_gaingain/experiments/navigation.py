@@ -134,6 +134,8 @@ OUTPUT_FILES = {
     "sweep": ("sweep.csv", "sweep.png", "sweep.json"),
     "backprop": ("backprop.csv", "backprop.png", "backprop.json"),
 }
+# The experiments that train attention_gain with MAPPO (and so read its learning-rate options).
+MAPPO_EXPERIMENTS = ("compare", "sweep", "scalability-per-size")
 # Short names of the methods in printed tables.
 METHOD_LABELS = {"attention_gain": "ours", "dp_ilqr": "DP-iLQR", "bounded_plan": "bounded"}
 # Table scalability of the paper: mean_i J_i (per-agent total cost, no arena term), mean and std
@@ -973,6 +975,15 @@ def main(argv: Sequence[str]) -> None:
     args = parser.parse_args(argv)
     if args.resume and (args.experiment != "scalability-per-size" or args.overwrite):
         parser.error("--resume is an option of scalability-per-size alone, and not with --overwrite")
+    # Options that an experiment would not read are refused rather than ignored.
+    if args.experiment not in MAPPO_EXPERIMENTS:
+        for flag, value in (("--lr-final-fraction", args.lr_final_fraction),
+                            ("--lr-decay-from-iteration", args.lr_decay_from_iteration)):
+            if value is not None:
+                parser.error(f"{flag} sets MAPPO's learning rate: an option of {', '.join(MAPPO_EXPERIMENTS)}, "
+                             f"not of {args.experiment}")
+    if args.experiment == "scalability" and args.iterations is not None:
+        parser.error("--iterations: scalability trains nothing, it plays the policy in --policy-dir")
     settings = replace(QUICK if args.quick else FULL, seed=args.seed)
     if args.iterations is not None:
         settings = replace(
