@@ -391,6 +391,28 @@ def test_the_experiment_refuses_a_bad_value_by_name_before_claiming_its_folder(f
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--methods", "zeroth_order", "backprop", "--lr-final-fraction", "0.1"],
+         "--lr-final-fraction is read by the methods ours_known, ours_known_time, ours_proximity; "
+         "--methods zeroth_order backprop has none of them"),
+        (["--methods", "centralized_lqr", "--gain-layer-width", "4"],
+         "--gain-layer-width is read by the methods ours_known, ours_known_time, ours_proximity, backprop, reinforce; "
+         "--methods centralized_lqr has none of them"),
+        (["--methods", "ours_known", "--model-based-lr", "1e-3"],
+         "--model-based-lr is read by the methods backprop, reinforce; --methods ours_known has none of them"),
+    ],
+)
+def test_an_option_that_no_chosen_method_reads_is_refused(arguments, message, tmp_path, capsys):
+    from benchmarl_gaingain.experiments import lqr
+
+    with pytest.raises(SystemExit):
+        lqr.main([*arguments, "--out", str(tmp_path / "out")])
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_decay_must_begin_inside_the_episode_budget(tmp_path, capsys):
     from benchmarl_gaingain.experiments import lqr
 

@@ -152,6 +152,16 @@ METHODS = {
         "zeroth-order, authors' all-positive perturbation", "known", "time_varying_masked"
     ),
 }
+# The methods that read each method-specific option: ours trained by MAPPO, and by the authors'
+# training (which builds ours' actor as MAPPO does, but steps it with its own Adam).
+MAPPO_METHODS = ("ours_known", "ours_known_time", "ours_proximity")
+MODEL_BASED_METHODS = ("backprop", "reinforce")
+METHODS_READING = {
+    "--lr-final-fraction": MAPPO_METHODS,
+    "--lr-decay-from-episode": MAPPO_METHODS,
+    "--gain-layer-width": MAPPO_METHODS + MODEL_BASED_METHODS,
+    "--model-based-lr": MODEL_BASED_METHODS,
+}
 MAIN_METHODS = ("centralized_lqr", "zeroth_order", "ours_known", "ours_known_time", "ours_proximity", "backprop", "reinforce")
 
 
@@ -649,6 +659,14 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                           settings.episode_budget, "the episode budget")
     if args.model_based_lr is not None and not args.model_based_lr > 0:
         parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
+    # An option that none of the chosen methods reads is refused rather than ignored.
+    given = {"--lr-final-fraction": args.lr_final_fraction is not None,
+             "--lr-decay-from-episode": args.lr_decay_from_episode is not None,
+             "--gain-layer-width": "gain_layer_width" in vars(args),
+             "--model-based-lr": args.model_based_lr is not None}
+    for flag, readers in METHODS_READING.items():
+        if given[flag] and not set(readers) & set(args.methods):
+            parser.error(f"{flag} is read by the methods {', '.join(readers)}; --methods {' '.join(args.methods)} has none of them")
     if args.lr_final_fraction is not None:
         settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
     if args.lr_decay_from_episode is not None:
