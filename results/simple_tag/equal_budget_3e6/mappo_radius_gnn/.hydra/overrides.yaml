@@ -1,0 +1,8 @@
+- +sweep=simple_tag_3v3
+- algorithm=mappo
+- model=layers/radius_gnn
+- algorithm.scale_mapping=bounded_sigmoid_1.0_2.0
+- experiment.max_n_frames=3000000
+- experiment.keep_checkpoints_num=2
+- experiment.save_folder=results/simple_tag/equal_budget_3e6/mappo_radius_gnn
+- experiment.restore_file=results/simple_tag/equal_budget_2e6/mappo_radius_gnn/mappo_simple_tag_3v3_radiusgnn__f8f31ee2_26_12_22-10_07_22/checkpoints/checkpoint_2004000.pt
