@@ -1,0 +1,8 @@
+- +sweep=simple_tag_3v3
+- algorithm=mappo
+- model=attention_gain
+- algorithm.scale_mapping=bounded_sigmoid_1.0_2.0
+- experiment.max_n_frames=3000000
+- experiment.keep_checkpoints_num=2
+- experiment.save_folder=results/simple_tag/equal_budget_3e6/mappo_attention_gain
+- experiment.restore_file=results/simple_tag/equal_budget_2e6/mappo_attention_gain/mappo_simple_tag_3v3_attentiongain__20d527a7_26_12_22-04_24_42/checkpoints/checkpoint_2004000.pt
