@@ -1,0 +1,9 @@
+- +sweep=simple_tag_3v3
+- algorithm=mappo
+- model=layers/mlp_3x256
+- task.full_observation_teams=[pursuer,evader]
+- algorithm.scale_mapping=bounded_sigmoid_1.0_2.0
+- experiment.max_n_frames=3000000
+- experiment.keep_checkpoints_num=2
+- experiment.save_folder=results/simple_tag/equal_budget_3e6/mappo_mlp_global
+- experiment.restore_file=results/simple_tag/equal_budget_2e6/mappo_mlp_global/mappo_simple_tag_3v3_mlp__399efae0_26_12_22-08_49_50/checkpoints/checkpoint_2004000.pt
