@@ -16,7 +16,7 @@ import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable, Iterator, List, Optional
+from typing import Any, Iterable, Iterator, List, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -119,3 +119,18 @@ def int_at_least(minimum: int):
         return value
 
     return parse
+
+
+def refuse_unread_options(
+    parser: argparse.ArgumentParser,
+    given: Iterable[str],
+    readers: Mapping[str, Sequence[str]],
+    chosen: Sequence[str],
+    kind: str,
+) -> None:
+    """``parser.error`` for the first option of ``given`` that none of ``chosen`` reads, so that
+    an option the run would ignore is refused by name instead. ``readers`` maps each option to
+    what reads it (its methods, its experiments: ``kind``, for the message)."""
+    for flag in given:
+        if not set(readers[flag]) & set(chosen):
+            parser.error(f"{flag} is read by the {kind} {', '.join(readers[flag])} only; not by {' '.join(chosen)}")

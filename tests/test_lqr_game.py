@@ -395,13 +395,13 @@ def test_the_experiment_refuses_a_bad_value_by_name_before_claiming_its_folder(f
     "arguments, message",
     [
         (["--methods", "zeroth_order", "backprop", "--lr-final-fraction", "0.1"],
-         "--lr-final-fraction is read by the methods ours_known, ours_known_time, ours_proximity; "
-         "--methods zeroth_order backprop has none of them"),
+         "--lr-final-fraction is read by the methods ours_known, ours_known_time, ours_proximity only; "
+         "not by zeroth_order backprop"),
         (["--methods", "centralized_lqr", "--gain-layer-width", "4"],
-         "--gain-layer-width is read by the methods ours_known, ours_known_time, ours_proximity, backprop, reinforce; "
-         "--methods centralized_lqr has none of them"),
+         "--gain-layer-width is read by the methods ours_known, ours_known_time, ours_proximity, backprop, reinforce "
+         "only; not by centralized_lqr"),
         (["--methods", "ours_known", "--model-based-lr", "1e-3"],
-         "--model-based-lr is read by the methods backprop, reinforce; --methods ours_known has none of them"),
+         "--model-based-lr is read by the methods backprop, reinforce only; not by ours_known"),
     ],
 )
 def test_an_option_that_no_chosen_method_reads_is_refused(arguments, message, tmp_path, capsys):

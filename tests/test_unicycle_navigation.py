@@ -407,10 +407,11 @@ def test_settings_lr_final_fraction_decays_the_experiments_learning_rate(
          f"--lr-decay-from-iteration 50: expected fewer than the training iterations, {navigation.FULL.sweep_iterations}"),
         # backprop trains by Adam per instance, scalability trains nothing: neither reads them
         ("backprop", ["--lr-final-fraction", "0.1"],
-         "--lr-final-fraction sets MAPPO's learning rate: an option of compare, sweep, scalability-per-size, not of backprop"),
+         "--lr-final-fraction is read by the experiments compare, sweep, scalability-per-size only; not by backprop"),
         ("scalability", ["--lr-final-fraction", "0.1", "--lr-decay-from-iteration", "5"],
-         "--lr-final-fraction sets MAPPO's learning rate: an option of compare, sweep, scalability-per-size, not of scalability"),
-        ("scalability", ["--iterations", "10"], "--iterations: scalability trains nothing, it plays the policy in --policy-dir"),
+         "--lr-final-fraction is read by the experiments compare, sweep, scalability-per-size only; not by scalability"),
+        ("scalability", ["--iterations", "10"],
+         "--iterations is read by the experiments compare, sweep, scalability-per-size, backprop only; not by scalability"),
     ],
 )
 def test_a_learning_rate_schedule_the_run_cannot_follow_is_refused_before_training(

@@ -104,7 +104,9 @@ from benchmarl_gaingain.experiments.lqr_model_based import (
 from benchmarl_gaingain.lr_schedule import check_decay_arguments, GainReadoutLr, lr_decay_callbacks
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
-from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
+from benchmarl_gaingain.output_files import (
+    atomic_path, claim_output_dir, int_at_least, OutputExistsError, refuse_unread_options, write_json
+)
 from benchmarl_gaingain.tasks.lqr_game import GameModel
 from benchmarl_gaingain.tasks.registry import GainGainClass, GainGainTask, STATE
 from benchmarl_gaingain.training_trace import TrainingTrace
@@ -664,9 +666,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
              "--lr-decay-from-episode": args.lr_decay_from_episode is not None,
              "--gain-layer-width": "gain_layer_width" in vars(args),
              "--model-based-lr": args.model_based_lr is not None}
-    for flag, readers in METHODS_READING.items():
-        if given[flag] and not set(readers) & set(args.methods):
-            parser.error(f"{flag} is read by the methods {', '.join(readers)}; --methods {' '.join(args.methods)} has none of them")
+    refuse_unread_options(parser, [flag for flag, is_given in given.items() if is_given], METHODS_READING,
+                          args.methods, "methods")
     if args.lr_final_fraction is not None:
         settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
     if args.lr_decay_from_episode is not None:

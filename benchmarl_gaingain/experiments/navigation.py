@@ -96,7 +96,9 @@ from benchmarl_gaingain.baselines.dp_ilqr import (
 from benchmarl_gaingain.lr_schedule import check_decay_arguments, lr_decay_callbacks
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
-from benchmarl_gaingain.output_files import atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
+from benchmarl_gaingain.output_files import (
+    atomic_path, claim_output_dir, int_at_least, OutputExistsError, refuse_unread_options, write_json
+)
 from benchmarl_gaingain.policy_io import export_group_policies, load_group_policy
 from benchmarl_gaingain.tasks.unicycle_navigation import (
     GAMES,
@@ -134,8 +136,14 @@ OUTPUT_FILES = {
     "sweep": ("sweep.csv", "sweep.png", "sweep.json"),
     "backprop": ("backprop.csv", "backprop.png", "backprop.json"),
 }
-# The experiments that train attention_gain with MAPPO (and so read its learning-rate options).
+# The experiments that read each training option: those that train attention_gain with MAPPO
+# read its learning-rate options, and backprop (Adam per instance) its iterations too.
 MAPPO_EXPERIMENTS = ("compare", "sweep", "scalability-per-size")
+EXPERIMENTS_READING = {
+    "--lr-final-fraction": MAPPO_EXPERIMENTS,
+    "--lr-decay-from-iteration": MAPPO_EXPERIMENTS,
+    "--iterations": (*MAPPO_EXPERIMENTS, "backprop"),
+}
 # Short names of the methods in printed tables.
 METHOD_LABELS = {"attention_gain": "ours", "dp_ilqr": "DP-iLQR", "bounded_plan": "bounded"}
 # Table scalability of the paper: mean_i J_i (per-agent total cost, no arena term), mean and std
@@ -976,14 +984,10 @@ def main(argv: Sequence[str]) -> None:
     if args.resume and (args.experiment != "scalability-per-size" or args.overwrite):
         parser.error("--resume is an option of scalability-per-size alone, and not with --overwrite")
     # Options that an experiment would not read are refused rather than ignored.
-    if args.experiment not in MAPPO_EXPERIMENTS:
-        for flag, value in (("--lr-final-fraction", args.lr_final_fraction),
-                            ("--lr-decay-from-iteration", args.lr_decay_from_iteration)):
-            if value is not None:
-                parser.error(f"{flag} sets MAPPO's learning rate: an option of {', '.join(MAPPO_EXPERIMENTS)}, "
-                             f"not of {args.experiment}")
-    if args.experiment == "scalability" and args.iterations is not None:
-        parser.error("--iterations: scalability trains nothing, it plays the policy in --policy-dir")
+    given = {"--lr-final-fraction": args.lr_final_fraction, "--lr-decay-from-iteration": args.lr_decay_from_iteration,
+             "--iterations": args.iterations}
+    refuse_unread_options(parser, [flag for flag, value in given.items() if value is not None], EXPERIMENTS_READING,
+                          [args.experiment], "experiments")
     settings = replace(QUICK if args.quick else FULL, seed=args.seed)
     if args.iterations is not None:
         settings = replace(
