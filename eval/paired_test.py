@@ -3,6 +3,7 @@
     python eval/paired_test.py                        # --all for every policies/<folder>/
     python eval/paired_test.py --all policies/mappo   # every comparison, the paper's 12 among them (3v3 Simple Tag)
     python eval/paired_test.py --all policies/mappo --ours attention_gain_relay   # ours relaying teammates
+    python eval/paired_test.py --all policies/authors_setting_1e6/mappo --ours attention_gain_global   # every team sees everyone
     python eval/paired_test.py --all policies/maddpg --headline-only   # the 12 alone (no local mlp/ needed)
     python eval/paired_test.py --all policies/perimeter   # every team of the perimeter game
     python eval/paired_test.py --role pursuer --candidate A.pt --challenged B.pt --opponent C.pt
@@ -71,14 +72,21 @@ from benchmarl_gaingain.stats import holm_adjusted, TIE_RULES  # noqa: E402
 from benchmarl_gaingain.versions import package_versions  # noqa: E402
 
 CANDIDATE = "attention_gain"
-# The variants of ours --ours can make the candidate: the plain one, and the one that relays its
-# teammates' observations (model option relay_teammates), whose tables go to a subfolder of its own.
-OURS = (CANDIDATE, "attention_gain_relay")
+# The suffix policy_io.architecture_name gives the teams trained observing every agent (task
+# option full_observation_teams).
+GLOBAL = "_global"
+# The variants of ours --ours can make the candidate: the plain one, the one that relays its
+# teammates' observations (model option relay_teammates), and the one trained in the authors'
+# setting, where every team of every architecture observes every agent (issue 20's ablation); a
+# variant other than the plain one has its tables in a subfolder of its own.
+OURS = (CANDIDATE, "attention_gain_relay", CANDIDATE + GLOBAL)
 CHALLENGED = ("mlp", "radius_gnn")
-# Played when its folder exists: the paper's centralized MLP (task option full_observation_teams),
-# then the headline MLP, the local MLP an extra row.
-GLOBAL_MLP = "mlp_global"
-LABELS = {"attention_gain": "ours", "attention_gain_relay": "ours (relay)", "mlp": "MLP", "mlp_global": "MLP (global)", "radius_gnn": "GNN", "gnn": "GNN"}
+# Played beside a local ours when its folder exists: the paper's centralized MLP, then the
+# headline MLP, the local MLP an extra row.
+GLOBAL_MLP = "mlp" + GLOBAL
+LABELS = {"attention_gain": "ours", "attention_gain_relay": "ours (relay)", "attention_gain_global": "ours (full obs.)",
+          "mlp": "MLP", "mlp_global": "MLP (global)", "radius_gnn": "GNN", "radius_gnn_global": "GNN (full obs.)",
+          "gnn": "GNN"}
 POLICIES = Path("policies")  # the folders with a default output folder lie inside it
 # Tasks whose --all tables go next to their experiment's results when --out is not given:
 # policies/<path> -> results/<path> (policies/perimeter -> results/perimeter).
@@ -111,10 +119,7 @@ def load_folder(folder: Path, ours: str = CANDIDATE, headline_only: bool = False
         raise ValueError(f"ours must be one of {OURS}, got {ours!r}")
     policies = {}
     has_global_mlp = (Path(folder) / GLOBAL_MLP).is_dir()
-    if headline_only:
-        wanted = headline_of(ours, has_global_mlp)
-    else:
-        wanted = (ours, *((GLOBAL_MLP,) if has_global_mlp else ()), *CHALLENGED)
+    wanted = headline_of(ours, has_global_mlp) if headline_only else (ours, *challenged_of(ours, has_global_mlp))
     for (architecture, group), policy in load_policy_folder(folder, wanted).items():
         role_of = {role_group: role for role, role_group in game_roles(policy).items()}
         policies[architecture, role_of[group]] = policy
@@ -132,14 +137,25 @@ def ours_of(policies: dict) -> str:
 
 def architectures(policies: dict) -> tuple:
     """Ours, then the challenged architectures loaded, in the order of every table: (mlp_global,)
-    (mlp,) radius_gnn."""
+    (mlp,) radius_gnn; beside a global ours, mlp_global radius_gnn_global."""
     loaded = {architecture for architecture, _ in policies}
-    return (ours_of(policies), *(architecture for architecture in (GLOBAL_MLP, *CHALLENGED) if architecture in loaded))
+    ours = ours_of(policies)
+    return (ours, *(architecture for architecture in challenged_of(ours, True) if architecture in loaded))
+
+
+def challenged_of(ours: str, has_global_mlp: bool) -> tuple:
+    """The architectures ``ours`` is compared with, in table order. Beside a global ours (the
+    authors' setting) the global twins of :data:`CHALLENGED`, as every team there observes
+    every agent; beside a local one :data:`CHALLENGED`, after :data:`GLOBAL_MLP` if there is one."""
+    if ours.endswith(GLOBAL):
+        return tuple(name + GLOBAL for name in CHALLENGED)
+    return ((GLOBAL_MLP,) if has_global_mlp else ()) + CHALLENGED
 
 
 def headline_of(ours: str, has_global_mlp: bool) -> tuple:
     """The paper's three: ``ours``, its MLP (the global one when there is one) and the GNN."""
-    return ours, GLOBAL_MLP if has_global_mlp else "mlp", "radius_gnn"
+    first_mlp, *_, gnn = challenged_of(ours, has_global_mlp)
+    return ours, first_mlp, gnn
 
 
 def headline_architectures(policies: dict) -> tuple:
@@ -427,7 +443,7 @@ def default_folders(parser: argparse.ArgumentParser, ours: str = CANDIDATE) -> L
     if not folders:
         parser.error(
             f"no --all folders given, and no {POLICIES}/<folder>/{ours}/ in {Path.cwd()}: run from the "
-            f"repository root, or pass --all FOLDER (a folder with {ours}/, {'/, '.join(CHALLENGED)}/)"
+            f"repository root, or pass --all FOLDER (a folder with {ours}/, {'/, '.join(challenged_of(ours, False))}/)"
         )
     return folders
 
@@ -474,7 +490,8 @@ def main() -> None:
     parser.add_argument(
         "--ours", choices=OURS,
         help=f"the variant of ours that is the candidate of --all (its folder in each policy folder; default {CANDIDATE}); "
-        f"{OURS[1]}'s tables go to a subfolder {OURS[1]}/ of the output folder",
+        f"another variant's tables go to a subfolder of its name in the output folder; {OURS[2]} (the authors' setting, "
+        f"every team observing every agent) plays the global twins of {', '.join(CHALLENGED)}",
     )
     parser.add_argument(
         "--headline-only", action="store_true",

@@ -3,6 +3,7 @@
 with local policies, each group observing as it was trained."""
 
 import importlib.util
+import shutil
 from pathlib import Path
 
 import pytest
@@ -51,11 +52,13 @@ def experiment(tmp_path, model, full_observation_teams) -> Experiment:
 
 @pytest.fixture(scope="module")
 def policies(tmp_path_factory):
-    """A global MLP (both teams see everyone) and ours (local), exported and loaded."""
+    """A global MLP (both teams see everyone), ours (local) and ours global (the authors'
+    setting), exported and loaded."""
     loaded = {}
     for name, model, teams in (
         ("mlp_global", MlpConfig.get_from_yaml(), ("pursuer", "evader")),
         ("attention_gain", AttentionGainConfig.get_from_yaml(), ()),
+        ("attention_gain_global", AttentionGainConfig.get_from_yaml(), ("pursuer", "evader")),
     ):
         run = experiment(tmp_path_factory.mktemp(name), model, teams)
         out = tmp_path_factory.mktemp("policies")
@@ -120,6 +123,24 @@ def test_beside_a_global_mlp_the_headline_needs_no_local_one(policies, tmp_path)
         paired_test.load_folder(tmp_path)
     with pytest.raises(FileNotFoundError, match="architecture 'radius_gnn'"):  # the next one it needs
         paired_test.load_folder(tmp_path, headline_only=True)
+
+
+def test_beside_a_global_ours_every_challenged_architecture_is_global(policies, tmp_path):
+    """The authors' setting: ours global is compared with the global MLP and the global GNN,
+    never with the local architectures, and a missing global GNN is named."""
+    paired_test = load_paired_test()
+    every_team_global = {(a, r): None for a in ("attention_gain_global", "mlp_global", "radius_gnn_global")
+                         for r in ("pursuer", "evader")}
+    expected = ("attention_gain_global", "mlp_global", "radius_gnn_global")
+    assert paired_test.architectures(every_team_global) == expected
+    assert paired_test.headline_architectures(every_team_global) == expected
+    for name in ("attention_gain_global", "mlp_global"):
+        (tmp_path / name).mkdir()
+        for group, policy in policies[name].items():
+            (tmp_path / name / f"{group}.pt").write_bytes(Path(policy.source).read_bytes())
+    shutil.copytree(tmp_path / "mlp_global", tmp_path / "radius_gnn")  # a local folder is not even read
+    with pytest.raises(FileNotFoundError, match="architecture 'radius_gnn_global'"):
+        paired_test.load_folder(tmp_path, ours="attention_gain_global")
 
 
 def test_an_export_of_a_run_whose_teams_observe_differently_is_refused(tmp_path):
