@@ -123,14 +123,15 @@ def int_at_least(minimum: int):
 
 def refuse_unread_options(
     parser: argparse.ArgumentParser,
-    given: Iterable[str],
+    given: Mapping[str, bool],
     readers: Mapping[str, Sequence[str]],
     chosen: Sequence[str],
     kind: str,
 ) -> None:
-    """``parser.error`` for the first option of ``given`` that none of ``chosen`` reads, so that
-    an option the run would ignore is refused by name instead. ``readers`` maps each option to
-    what reads it (its methods, its experiments: ``kind``, for the message)."""
-    for flag in given:
-        if not set(readers[flag]) & set(chosen):
+    """``parser.error`` for the first option the user gave (``given``: option -> whether it was
+    passed) that none of ``chosen`` reads, so that an option the run would ignore is refused by
+    name instead. ``readers`` maps each option to what reads it (its methods, its experiments:
+    ``kind``, for the message)."""
+    for flag, is_given in given.items():
+        if is_given and not set(readers[flag]) & set(chosen):
             parser.error(f"{flag} is read by the {kind} {', '.join(readers[flag])} only; not by {' '.join(chosen)}")

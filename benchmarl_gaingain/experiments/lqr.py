@@ -666,8 +666,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
              "--lr-decay-from-episode": args.lr_decay_from_episode is not None,
              "--gain-layer-width": "gain_layer_width" in vars(args),
              "--model-based-lr": args.model_based_lr is not None}
-    refuse_unread_options(parser, [flag for flag, is_given in given.items() if is_given], METHODS_READING,
-                          args.methods, "methods")
+    refuse_unread_options(parser, given, METHODS_READING, args.methods, "methods")
     if args.lr_final_fraction is not None:
         settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
     if args.lr_decay_from_episode is not None:

@@ -984,10 +984,10 @@ def main(argv: Sequence[str]) -> None:
     if args.resume and (args.experiment != "scalability-per-size" or args.overwrite):
         parser.error("--resume is an option of scalability-per-size alone, and not with --overwrite")
     # Options that an experiment would not read are refused rather than ignored.
-    given = {"--lr-final-fraction": args.lr_final_fraction, "--lr-decay-from-iteration": args.lr_decay_from_iteration,
-             "--iterations": args.iterations}
-    refuse_unread_options(parser, [flag for flag, value in given.items() if value is not None], EXPERIMENTS_READING,
-                          [args.experiment], "experiments")
+    given = {"--lr-final-fraction": args.lr_final_fraction is not None,
+             "--lr-decay-from-iteration": args.lr_decay_from_iteration is not None,
+             "--iterations": args.iterations is not None}
+    refuse_unread_options(parser, given, EXPERIMENTS_READING, [args.experiment], "experiments")
     settings = replace(QUICK if args.quick else FULL, seed=args.seed)
     if args.iterations is not None:
         settings = replace(
