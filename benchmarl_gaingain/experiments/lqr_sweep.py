@@ -41,6 +41,12 @@ VARIANTS: Dict[str, dict] = {
     "lr_1e-3_batch_50": dict(lr=1e-3, episodes_per_batch=50),
     "batch_50": dict(episodes_per_batch=50),
     "scale_0.001": dict(scale_mapping="biased_softplus_0.001_0.00001"),
+    # between 0.005 (chosen) and 0.05 (noise larger than the actions): a likelihood-ratio gradient's
+    # signal does not depend on the scale sigma, while the part of its variance that comes from
+    # what the exploration does not cause (the critic's error, the initial states' spread) grows as
+    # 1 / sigma^2, so a larger scale may give MAPPO a cleaner gradient near the optimum
+    "scale_0.01": dict(scale_mapping="biased_softplus_0.01_0.00001"),
+    "scale_0.02": dict(scale_mapping="biased_softplus_0.02_0.00001"),
     # ours' last attention layer 64 features wide instead of U X = 1 (lqr.Settings.gain_layer_width;
     # at lr 5e-3 it diverged: results/lqr/ours_known_wide)
     "gain_layer_64_lr_1e-3": dict(gain_layer_width=64, lr=1e-3),
