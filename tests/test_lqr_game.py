@@ -18,6 +18,7 @@ from benchmarl_gaingain.plugin import register
 from benchmarl_gaingain.tasks import lqr_game as lqr_game_module
 from benchmarl_gaingain.tasks.lqr_game import game_instance
 from benchmarl_gaingain.tasks.registry import GainGainTask, STATE
+from test_plugin import run_and_assert_every_group_trained
 
 N_ENVS = 64
 HORIZON = 30
@@ -288,8 +289,7 @@ def test_task_composes_through_hydra_and_a_tiny_mappo_run_completes(tmp_path):
     experiment = load_experiment_from_hydra(cfg, task_name="gaingain/lqr_game")
     actors = [m for m in experiment.policy.modules() if isinstance(m, AttentionGain)]
     assert actors and all(actor.layout.name == "structured" for actor in actors)
-    experiment.run()
-    assert experiment.n_iters_performed == 1
+    run_and_assert_every_group_trained(experiment)
 
 
 def test_quick_experiment_writes_its_three_files(tmp_path):

@@ -24,7 +24,7 @@ from benchmarl_gaingain.tasks.perimeter_defence import (
     ROLE_DEFAULTS,
     teammate_flag_indices,
 )
-from test_plugin import tiny_experiment_config
+from test_plugin import run_and_assert_every_group_trained, tiny_experiment_config
 
 register()
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -319,8 +319,4 @@ def test_one_mappo_iteration_trains_every_team(tmp_path, architecture):
     if architecture == "attention_gain":
         models = [m for m in experiment.group_policies["scout"].modules() if hasattr(m, "layout")]
         assert [m.layout.name for m in models] == ["perimeter_defence"]
-    before = {g: [p.detach().clone() for p in policy.parameters()] for g, policy in experiment.group_policies.items()}
-    experiment.run()
-    assert experiment.n_iters_performed == 1
-    for group, policy in experiment.group_policies.items():  # every team has its own, trained parameters
-        assert any(not torch.equal(a, b) for a, b in zip(before[group], policy.parameters())), group
+    run_and_assert_every_group_trained(experiment)  # every team has its own, trained parameters

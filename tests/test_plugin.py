@@ -15,6 +15,7 @@ from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models import MlpConfig, model_config_registry, SequenceModelConfig
 
 from benchmarl_gaingain.models import activations, AttentionGainConfig
+from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.plugin import register
 
 TINY_EXPERIMENT = dict(
@@ -130,8 +131,26 @@ def test_benchmarl_run_trains_and_checkpoint_reloads(tmp_path, algorithm):
     assert isinstance(experiment.model_config, AttentionGainConfig)
 
 
+def run_and_assert_every_group_trained(experiment: Experiment) -> None:
+    """Run the experiment and check that it trained: every group's policy parameters changed, and,
+    where its loss holds more (a critic, a Q network), some of those changed too.
+
+    ``n_iters_performed`` cannot show it: ``Experiment.run`` counts every iteration it loops
+    through, whether or not an optimiser step moved anything."""
+    before = {group: {name: p.detach().clone() for name, p in loss.named_parameters()}
+              for group, loss in experiment.losses.items()}
+    experiment.run()
+    for group, loss in experiment.losses.items():
+        policy = {id(p) for p in experiment.group_policies[group].parameters()}
+        changed = {name for name, p in loss.named_parameters() if not torch.equal(before[group][name], p)}
+        in_policy = {name for name, p in loss.named_parameters() if id(p) in policy}
+        assert in_policy and changed & in_policy, f"{group}: no policy parameter changed"
+        if set(before[group]) - in_policy:
+            assert changed - in_policy, f"{group}: no critic parameter changed"
+
+
 def tiny_simple_tag_run(tmp_path, algorithm, model, critic, seed=0, max_steps=20, config=None) -> Experiment:
-    """One tiny training iteration on vmas/simple_tag with the given configs."""
+    """One tiny training iteration on vmas/simple_tag with the given configs, checked to have trained."""
     task = VmasTask.SIMPLE_TAG.get_from_yaml()
     task.config["max_steps"] = max_steps
     experiment = Experiment(
@@ -142,7 +161,7 @@ def tiny_simple_tag_run(tmp_path, algorithm, model, critic, seed=0, max_steps=20
         seed=seed,
         config=config or tiny_experiment_config(tmp_path),
     )
-    experiment.run()
+    run_and_assert_every_group_trained(experiment)
     return experiment
 
 
@@ -159,10 +178,16 @@ def tiny_experiment_config(tmp_path) -> ExperimentConfig:
     "algorithm", [IppoConfig, IddpgConfig, MasacConfig, IsacConfig, IqlConfig], ids=lambda c: c.__name__
 )
 def test_other_algorithms_train_with_attention_gain_actor_and_critic(tmp_path, algorithm):
+    config = tiny_experiment_config(tmp_path)
+    # Ours as a Q critic starts at Q = 0 for every action (zero_init_gains), so a deterministic
+    # actor gets no gradient until the critic has moved: two optimiser steps leave IDDPG's actor
+    # exactly as it was, five do not
+    config.off_policy_n_optimizer_steps = 5
     experiment = tiny_simple_tag_run(
-        tmp_path, algorithm.get_from_yaml(), AttentionGainConfig.get_from_yaml(), AttentionGainConfig.get_from_yaml()
+        tmp_path, algorithm.get_from_yaml(), AttentionGainConfig.get_from_yaml(), AttentionGainConfig.get_from_yaml(),
+        config=config,
     )
-    assert experiment.n_iters_performed == 1
+    assert experiment.n_iters_performed == 1  # and it trained: tiny_simple_tag_run checks
 
 
 def test_sequence_with_attention_gain_first_trains(tmp_path):
@@ -170,4 +195,5 @@ def test_sequence_with_attention_gain_first_trains(tmp_path):
         model_configs=[AttentionGainConfig.get_from_yaml(), MlpConfig.get_from_yaml()], intermediate_sizes=[8]
     )
     experiment = tiny_simple_tag_run(tmp_path, MappoConfig.get_from_yaml(), sequence, MlpConfig.get_from_yaml())
-    assert experiment.n_iters_performed == 1
+    for group, policy in experiment.group_policies.items():
+        assert any(isinstance(m, AttentionGain) for m in policy.modules()), f"{group}: the sequence holds no attention_gain"

@@ -18,7 +18,7 @@ from torchrl.data import Composite, Unbounded
 from benchmarl_gaingain.models.radius_gnn import RadiusGnnConfig
 from benchmarl_gaingain.tasks.simple_tag_3v3 import SimpleTag3v3Scenario, SimpleTag3v3Task, teammate_flag_indices
 from gain_specs import group_spec
-from test_plugin import tiny_experiment_config
+from test_plugin import run_and_assert_every_group_trained, tiny_experiment_config
 
 GROUP, N_AGENTS, OBS_SIZE = "pursuer", 3, 33
 ACTIONS = Composite({GROUP: Composite({"action": Unbounded(shape=(N_AGENTS, 2))}, shape=(N_AGENTS,))})
@@ -250,9 +250,8 @@ def test_one_mappo_iteration_on_the_3v3_task(tmp_path, actor, critic):
         seed=0,
         config=experiment_config,
     )
-    experiment.run()
-    assert experiment.n_iters_performed == 1
     assert set(experiment.group_map) == {"pursuer", "evader"}
+    run_and_assert_every_group_trained(experiment)
 
 
 # ------------------------------------------------------------------ edges from visibility flags

@@ -11,7 +11,7 @@ from benchmarl_gaingain.export_policies import policy_folder
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.relay import PursuitEvasionRelay
 from benchmarl_gaingain.policy_io import attention_gain_actor
-from test_plugin import tiny_simple_tag_run
+from test_plugin import run_and_assert_every_group_trained, tiny_simple_tag_run
 from test_robotarium_transfer import experiment_for, random_observations
 from test_simple_tag_3v3 import agent, place, vmas_env
 
@@ -93,8 +93,7 @@ def test_an_agent_outside_the_communication_ball_cannot_change_the_action(tmp_pa
 
 def test_relay_trains_with_mappo(tmp_path):
     _, experiment = relay_actor(tmp_path)
-    experiment.run()
-    assert experiment.n_iters_performed == 1
+    run_and_assert_every_group_trained(experiment)
 
 
 def test_relay_on_another_layout_is_refused(tmp_path):

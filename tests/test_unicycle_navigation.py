@@ -28,7 +28,7 @@ from benchmarl_gaingain.tasks.unicycle_navigation import (
     UnicycleNavigationTask,
 )
 from test_outputs_cli import strict_json
-from test_plugin import compose, TINY_RUN
+from test_plugin import compose, run_and_assert_every_group_trained, TINY_RUN
 
 
 
@@ -226,8 +226,7 @@ def test_task_composes_through_hydra_and_mappo_trains_one_iteration(registered, 
     assert list(experiment.group_map) == [GROUP] and len(experiment.group_map[GROUP]) == 7
     actor = next(m for m in experiment.policy.modules() if isinstance(m, AttentionGain))
     assert actor.layout.name == "structured" and actor.share_params
-    experiment.run()
-    assert experiment.n_iters_performed == 1
+    run_and_assert_every_group_trained(experiment)
 
 
 def test_experiment_functions_write_their_files(registered, tmp_path):
