@@ -275,6 +275,7 @@ def _evaluation_only_config(share_policy_params: bool) -> ExperimentConfig:
     config = ExperimentConfig.get_from_yaml()
     config.share_policy_params = share_policy_params
     config.max_n_iters = 0
+    config.max_n_frames = None  # with both set BenchMARL warns, at every load, that the run stops after 0 iterations
     config.evaluation = False
     config.loggers = []
     config.checkpoint_at_end = False

@@ -8,7 +8,6 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Composite, Unbounded
 
-from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import masked_neighbours
 from gain_specs import (
     action_spec,
@@ -297,24 +296,6 @@ def test_action_is_the_sum_of_gain_blocks_times_neighbour_states():
 
 
 # ------------------------------------------------------------------ construction errors
-@pytest.mark.parametrize(
-    "field, value, message",
-    [
-        ("num_cells", [], "num_cells=\\[\\]"),
-        ("num_cells", [64, 0], "num_cells=\\[64, 0\\]"),
-        ("comm_radius", -0.5, "comm_radius=-0.5"),
-        ("token_layout", "graph", "token_layout='graph'"),
-        ("position_slice", [2, 1], "position_slice=\\[2, 1\\]"),
-    ],
-)
-def test_bad_config_fields_name_the_field(field, value, message):
-    cfg = AttentionGainConfig.get_from_yaml()
-    kwargs = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
-    kwargs[field] = value
-    with pytest.raises(ValueError, match=message):
-        AttentionGainConfig(**kwargs)
-
-
 def test_layout_that_does_not_add_up_names_sizes():
     with pytest.raises(ValueError, match="observation has size 15"):
         make_model(
@@ -335,7 +316,7 @@ def test_auto_layout_choice():
     assert simple_tag_model(group="agent").layout.name == "simple_tag"
     generic = flat_model(3, obs_size=11)
     assert generic.layout.name == "flat"
-    assert math.isinf(generic.comm_radius or math.inf)
+    assert generic.comm_radius is None or math.isinf(generic.comm_radius)  # no radius: every token a neighbour
 
 
 @pytest.mark.parametrize("group", ["pursuer", "evader"])

@@ -42,12 +42,17 @@ def test_no_passing_checkpoint_is_an_error_with_every_test(teams):
     assert len(failure.value.table) == 4 and set(failure.value.table["frames"]) == {5}
 
 
-def test_export_with_selection_names_the_run_and_writes_its_table(tmp_path):
+def test_export_with_selection_names_the_run_and_writes_its_table(tmp_path, monkeypatch):
     from test_plugin import run_benchmarl
+
+    from benchmarl_gaingain import export_policies
 
     done = run_benchmarl(tmp_path / "runs", "algorithm=mappo", "model=layers/mlp", "task=vmas/simple_tag")
     assert done.returncode == 0, done.stderr[-2000:]
-    # 100 frames of training: its teams do not beat random players, so nothing is exported
+    # the games are played, and every test is then taken as failed, so that nothing is exported
+    # whatever 100 frames of training happened to learn
+    played = export_policies.against_random
+    monkeypatch.setattr(export_policies, "against_random", lambda *args, **kwargs: played(*args, **kwargs).assign(rejected=False))
     with pytest.raises(NoCheckpointBetterThanRandom, match=r"run .*runs.*selection\.csv") as failure:
         export_runs([tmp_path / "runs"], tmp_path / "policies", select="better-than-random", validation_episodes=20)
     (table,) = (tmp_path / "runs").rglob("selection.csv")

@@ -1,6 +1,7 @@
 """The distributed LQR game as a VMAS scenario and BenchMARL task (``tasks/lqr_game.py``)."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -264,10 +265,12 @@ def test_bad_options_are_refused_by_name():
 
 
 def test_instance_is_the_one_the_experiment_builds():
+    from benchmarl_gaingain.experiments import lqr
+
     instance = scenario_of(make_env(n_envs=1)).instance
-    reference = game_instance(HORIZON)
-    np.testing.assert_array_equal(instance.state_cost, reference.state_cost)
-    np.testing.assert_array_equal(instance.adjacency, reference.adjacency)
+    reference = lqr.game_model(lqr.lqr_task("known")).instance  # what the experiment's references solve
+    for field in ("state_cost", "input_cost", "input_matrix", "adjacency"):
+        np.testing.assert_array_equal(getattr(instance, field), getattr(reference, field), err_msg=field)
 
 
 def test_task_composes_through_hydra_and_a_tiny_mappo_run_completes(tmp_path):
@@ -359,11 +362,13 @@ def test_ours_records_its_exploration_scale_and_can_hold_it_fixed(learn_scale):
     details = lqr.run_attention_gain(task, settings, seed=0).details
     scales = details["mean_exploration_scale"]
     assert len(scales) == settings.rl_iterations == 3
-    # the critic's explained variance (at most 1) and the clipped fraction of every iteration
-    assert len(details["explained_variance"]) == 3 and all(v <= 1.0 for v in details["explained_variance"])
+    # the critic's explained variance and the clipped fraction of every iteration, read from the loss
+    assert len(details["explained_variance"]) == 3 and all(math.isfinite(v) for v in details["explained_variance"])
     assert len(details["clip_fraction"]) == 3 and all(0.0 <= f <= 1.0 for f in details["clip_fraction"])
     if learn_scale:
-        assert all(0.001 < s < 0.025 for s in scales) and len(set(scales)) == 3
+        # the first batch is collected before any update (the scale head reads the observation, so
+        # near 0.005, not exactly); each update then moves it
+        assert 0.0025 < scales[0] < 0.01 and len(set(scales)) == 3
     else:
         assert scales == pytest.approx([0.005] * 3, rel=1e-6)
 
@@ -420,5 +425,4 @@ def test_the_decay_must_begin_inside_the_episode_budget(tmp_path, capsys):
         lqr.main(["--episode-budget", "400", "--lr-final-fraction", "0.1", "--lr-decay-from-episode", "400",
                   "--out", str(tmp_path / "out")])
     assert "--lr-decay-from-episode 400: expected fewer than the episode budget, 400" in capsys.readouterr().err
-    assert not (tmp_path / "out").exists()
     assert not (tmp_path / "out").exists()

@@ -41,20 +41,20 @@ def specs(input_has_agent_dim: bool, centralised: bool, share_params: bool):
 @pytest.mark.parametrize("centralised", [True, False])
 @pytest.mark.parametrize("input_has_agent_dim", [True, False])
 def test_every_benchmarl_combination_without_an_action_spec(input_has_agent_dim, centralised, share_params, batch):
-    if not input_has_agent_dim and not centralised:
-        pytest.skip("BenchMARL never builds a decentralised model of a global input")
     inputs, outputs = specs(input_has_agent_dim, centralised, share_params)
-    model = make_model(
+    build = lambda: make_model(  # noqa: E731
         inputs, outputs, None, group="agents", n_agents=N_AGENTS, centralised=centralised,
         share_params=share_params, input_has_agent_dim=input_has_agent_dim, is_critic=centralised,
     )
+    if not input_has_agent_dim and not centralised:
+        with pytest.raises(ValueError, match="centralised"):  # BenchMARL's own rule: a global input is centralised
+            build()
+        return
+    model = build()
     assert model.layout.name == "flat" and not model.stochastic
     out = model(inputs.rand().expand(batch))
     assert outputs.expand(batch).is_in(out)
-    twin = make_model(
-        inputs, outputs, None, group="agents", n_agents=N_AGENTS, centralised=centralised,
-        share_params=share_params, input_has_agent_dim=input_has_agent_dim, is_critic=centralised,
-    )
+    twin = build()
     model.share_params_with(twin)
     assert all(torch.equal(a, b) for a, b in zip(model.parameters(), twin.parameters()))
 
@@ -94,10 +94,12 @@ def test_auto_refuses_a_layout_that_one_team_does_not_fit(tmp_path):
         ("comm_radius", True, "comm_radius=True: expected a distance >= 0"),
         ("comm_radius", "abc", "comm_radius='abc': expected a distance >= 0"),
         ("comm_radius", -1.0, "comm_radius=-1.0: expected a distance >= 0"),
+        ("num_cells", [], "num_cells=\\[\\]: expected a non-empty list of positive ints"),
         ("num_cells", [64, 0], "num_cells=\\[64, 0\\]: expected a non-empty list of positive ints"),
         ("num_cells", "64", "num_cells='64'"),
         ("token_layout", "tag", "token_layout='tag': expected one of"),
         ("position_slice", [2.5, 4], "position_slice=\\[2.5, 4\\]: expected \\[start, stop\\) ints"),
+        ("position_slice", [2, 1], "position_slice=\\[2, 1\\]: expected \\[start, stop\\) ints with 0 <= start < stop"),
         ("beta_class", "torch.nn.Tanh", "beta_class='torch.nn.Tanh': expected a torch.nn.Module class"),
         ("chi_class", torch.nn.Linear, "chi_class=torch.nn.modules.linear.Linear cannot be built without arguments"),
     ],

@@ -48,7 +48,9 @@ def test_training_and_evaluation_tables(finished):
 
 def test_breach_rate_uses_a_wilson_interval():
     rate = perimeter.breach_rate(3, 7)
-    assert rate["mean"] == 0.3 and rate["n"] == 10 and 0 < rate["ci_low"] < 0.3 < rate["ci_high"] < 1
+    assert rate["mean"] == 0.3 and rate["n"] == 10
+    # Wilson's 95% interval for 3 of 10, by hand: (p + z^2 / 2n -+ z sqrt(p (1 - p) / n + z^2 / 4n^2)) / (1 + z^2 / n)
+    assert (rate["ci_low"], rate["ci_high"]) == pytest.approx((0.10779, 0.60323), abs=1e-4)
     assert perimeter.breach_rate(0, 0)["n"] == 0
 
 

@@ -157,9 +157,11 @@ def test_output_shapes_follow_benchmarls_contract(share_params, centralised):
     pooled = centralised and share_params
     assert out.shape == ((5, 7, 4) if pooled else (5, 7, N_AGENTS, 4))
     assert len(model.gnns) == (1 if share_params else N_AGENTS)
+    # what conf/model/layers/radius_gnn.yaml asks for (the paper's [256, 256, 256] encoder and GATv2)
+    config = RadiusGnnConfig.get_from_yaml()
     encoder_widths = [m.out_features for m in model.gnns[0].encoder if isinstance(m, torch.nn.Linear)]
-    assert encoder_widths == [256, 256, 256]
-    assert isinstance(model.gnns[0].conv, GATv2Conv)
+    assert encoder_widths == list(config.encoder_num_cells)
+    assert type(model.gnns[0].conv) is config.gnn_class is GATv2Conv
 
 
 def test_unshared_parameters_act_per_agent():

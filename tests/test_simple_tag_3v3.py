@@ -164,10 +164,15 @@ def test_the_sweep_anneals_exploration_on_the_papers_schedule_whatever_the_budge
     from benchmarl.hydra_config import load_experiment_config_from_hydra
     from hydra import compose, initialize_config_module
 
-    overrides = ["+sweep=simple_tag_3v3", "algorithm=maddpg", "model=attention_gain", "experiment.max_n_frames=180000"]
-    with initialize_config_module(config_module="benchmarl.conf", version_base=None):
-        cfg = compose(config_name="config", overrides=overrides)
-    config = load_experiment_config_from_hydra(cfg.experiment)
-    # BenchMARL's default would anneal over 180000 / 3 frames, 17x faster than the 3e6-frame protocol
-    assert config.get_exploration_anneal_frames(on_policy=False) == 3_000_000 // 3
-    assert config.off_policy_n_envs_per_worker == config.on_policy_n_envs_per_worker == 60
+    for budget in (180_000, 600_000):
+        overrides = ["+sweep=simple_tag_3v3", "algorithm=maddpg", "model=attention_gain", f"experiment.max_n_frames={budget}"]
+        with initialize_config_module(config_module="benchmarl.conf", version_base=None):
+            cfg = compose(config_name="config", overrides=overrides)
+        config = load_experiment_config_from_hydra(cfg.experiment)
+        # BenchMARL's default would anneal over budget / 3 frames (17x faster than the 3e6-frame
+        # protocol at 180 000)
+        assert config.get_exploration_anneal_frames(on_policy=False) == 3_000_000 // 3, budget
+        # each batch is one whole episode in every environment, off- and on-policy alike
+        for on_policy in (True, False):
+            envs, frames = config.n_envs_per_worker(on_policy), config.collected_frames_per_batch(on_policy)
+            assert frames == envs * cfg.task.max_steps, (budget, on_policy)

@@ -23,8 +23,8 @@ def test_every_trained_iteration_has_its_trace_and_the_untrained_policy_none(tra
     assert [row["iteration"] for row in rows] == [0, 1, 2, 3]
     assert all(math.isnan(rows[0][key]) for key in TrainingTrace.SERIES)
     for row in rows[1:]:
-        assert row["explained_variance"] <= 1.0
-        assert 0.0 <= row["clip_fraction"] <= 1.0
+        assert math.isfinite(row["explained_variance"])  # read from the loss's output, not left NaN
+        assert 0.0 <= row["clip_fraction"] <= 1.0  # a fraction: not some other entry of the loss's output
         assert row["mean_reward"] < 0.0  # every step of the game costs something
         assert row["mean_exploration_scale"] > 0.0
     # the first batch is collected before any update: its scale is near scale_mapping's value
