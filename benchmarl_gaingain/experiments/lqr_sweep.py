@@ -47,6 +47,9 @@ VARIANTS: Dict[str, dict] = {
     # 1 / sigma^2, so a larger scale may give MAPPO a cleaner gradient near the optimum
     "scale_0.01": dict(scale_mapping="biased_softplus_0.01_0.00001"),
     "scale_0.02": dict(scale_mapping="biased_softplus_0.02_0.00001"),
+    # ... learned, both shrink back to about 0.006 within 2000 episodes: held there instead
+    "fixed_scale_0.01": dict(scale_mapping="biased_softplus_0.01_0.00001", learn_scale=False),
+    "fixed_scale_0.02": dict(scale_mapping="biased_softplus_0.02_0.00001", learn_scale=False),
     # ours' last attention layer 64 features wide instead of U X = 1 (lqr.Settings.gain_layer_width;
     # at lr 5e-3 it diverged: results/lqr/ours_known_wide)
     "gain_layer_64_lr_1e-3": dict(gain_layer_width=64, lr=1e-3),
