@@ -50,6 +50,11 @@ VARIANTS: Dict[str, dict] = {
     # ... learned, both shrink back to about 0.006 within 2000 episodes: held there instead
     "fixed_scale_0.01": dict(scale_mapping="biased_softplus_0.01_0.00001", learn_scale=False),
     "fixed_scale_0.02": dict(scale_mapping="biased_softplus_0.02_0.00001", learn_scale=False),
+    # returns of order 1 instead of -40: on training seed 1 the critic (BenchMARL's tanh MLP, from
+    # outputs near 0) explains none of the value targets for its first 8000 episodes, and the
+    # policy stalls with it; a target of -40 may saturate its hidden units before it fits anything
+    "rewards_x30": dict(reward_scale=30.0),
+    "rewards_x100": dict(reward_scale=100.0),
     # ours' last attention layer 64 features wide instead of U X = 1 (lqr.Settings.gain_layer_width;
     # at lr 5e-3 it diverged: results/lqr/ours_known_wide)
     "gain_layer_64_lr_1e-3": dict(gain_layer_width=64, lr=1e-3),
