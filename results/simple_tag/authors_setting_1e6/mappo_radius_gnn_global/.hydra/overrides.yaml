@@ -1,0 +1,9 @@
+- +sweep=simple_tag_3v3
+- algorithm=mappo
+- algorithm.scale_mapping=bounded_sigmoid_1.0_2.0
+- task.shape_agent_rew=false
+- task.shape_adversary_rew=false
+- task.full_observation_teams=[pursuer,evader]
+- experiment.max_n_frames=1000000
+- experiment.keep_checkpoints_num=2
+- model=layers/radius_gnn
