@@ -121,6 +121,17 @@ def int_at_least(minimum: int):
     return parse
 
 
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number above 0, refused by name otherwise."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"{value}: expected a finite number above 0")
+    return value
+
+
 def refuse_unread_options(
     parser: argparse.ArgumentParser,
     given: Mapping[str, bool],

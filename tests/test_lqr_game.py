@@ -379,8 +379,11 @@ def test_ours_records_its_exploration_scale_and_can_hold_it_fixed(learn_scale):
         ("--gain-layer-width", "0", "'0': expected a positive int or none"),
         ("--gain-layer-width", "wide", "'wide': expected a positive int or none"),
         ("--gain-layer-width", "2.5", "'2.5': expected a positive int or none"),
-        ("--model-based-lr", "0", "--model-based-lr 0.0: expected a learning rate > 0"),
-        ("--model-based-lr", "-0.001", "--model-based-lr -0.001: expected a learning rate > 0"),
+        ("--model-based-lr", "0", "--model-based-lr: 0.0: expected a finite number above 0"),
+        ("--model-based-lr", "-0.001", "--model-based-lr: -0.001: expected a finite number above 0"),
+        ("--reward-scale", "0", "--reward-scale: 0.0: expected a finite number above 0"),
+        ("--reward-scale", "inf", "--reward-scale: inf: expected a finite number above 0"),
+        ("--reward-scale", "x100", "--reward-scale: 'x100' is not a number"),
         ("--lr-final-fraction", "0", "--lr-final-fraction 0.0: expected a fraction in (0, 1]"),
         ("--lr-final-fraction", "1.5", "--lr-final-fraction 1.5: expected a fraction in (0, 1]"),
         ("--lr-decay-from-episode", "100", "--lr-decay-from-episode needs --lr-final-fraction below 1"),
@@ -407,6 +410,9 @@ def test_the_experiment_refuses_a_bad_value_by_name_before_claiming_its_folder(f
          "only; not by centralized_lqr"),
         (["--methods", "ours_known", "--model-based-lr", "1e-3"],
          "--model-based-lr is read by the methods backprop, reinforce only; not by ours_known"),
+        (["--methods", "centralized_lqr", "zeroth_order", "--reward-scale", "100"],
+         "--reward-scale is read by the methods ours_known, ours_known_time, ours_proximity only; "
+         "not by centralized_lqr zeroth_order"),
     ],
 )
 def test_an_option_that_no_chosen_method_reads_is_refused(arguments, message, tmp_path, capsys):
@@ -426,3 +432,23 @@ def test_the_decay_must_begin_inside_the_episode_budget(tmp_path, capsys):
                   "--out", str(tmp_path / "out")])
     assert "--lr-decay-from-episode 400: expected fewer than the episode budget, 400" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_reward_scale_sets_the_rewards_that_ours_trains_on(tmp_path, monkeypatch):
+    """``--reward-scale R``: the task ours trains on pays R per unit of stage cost in the known
+    game and R / 100 in the proximity game (x(0) 10x wider), the default 1000 otherwise; the
+    summary records it."""
+    from benchmarl_gaingain.experiments import lqr
+
+    trained_on = {}
+    real_run = lqr.run_attention_gain
+
+    def recording_run(task, settings, seed):
+        trained_on[task.config["graph"]] = task.config["reward_scale"]
+        return real_run(task, settings, seed)
+
+    monkeypatch.setattr(lqr, "run_attention_gain", recording_run)
+    out = tmp_path / "lqr"
+    lqr.main(["--quick", "--methods", "ours_known", "ours_proximity", "--reward-scale", "100", "--out", str(out)])
+    assert trained_on == {"known": pytest.approx(100.0), "proximity": pytest.approx(1.0)}
+    assert json.loads((out / "summary.json").read_text())["settings"]["reward_scale"] == 100.0

@@ -2,7 +2,8 @@
 
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out DIR]
         [--methods ...] [--proximity-game proximity|proximity_paper] [--episode-budget E]
-        [--lr-final-fraction F] [--gain-layer-width W|none] [--model-based-lr LR] [--overwrite]
+        [--lr-final-fraction F] [--lr-decay-from-episode E] [--reward-scale R]
+        [--gain-layer-width W|none] [--model-based-lr LR] [--overwrite]
 
 One game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0), played
 as two games (``GAMES``) that differ in the communication graph W(k), which both masks the cost
@@ -46,7 +47,8 @@ games with many agents; here one iteration collects one 30-step episode in each 
 - gamma = 1: the cost is an undiscounted sum over a horizon that ends in a true termination;
 - rewards scaled by ``reward_scale`` (stage costs are of order 1e-3, and Adam's epsilon of 1e-6
   would otherwise swamp the gradients), divided by 100 in the proximity game, whose x(0) is 10x
-  wider;
+  wider; ``--reward-scale`` changes it (x100 let the critic fit from the first iteration on
+  every seed, where x1000 waited 10-315 iterations: ``results/lqr/README.md``);
 - a plain Gaussian around the gain form (no tanh squashing), with an initial exploration scale
   well below the actions (|u| is about 0.04 here: a scale of 0.05 alone costs more than zero
   control in expectation);
@@ -105,7 +107,7 @@ from benchmarl_gaingain.lr_schedule import check_decay_arguments, GainReadoutLr,
 from benchmarl_gaingain.models import AttentionGainConfig
 from benchmarl_gaingain.models.attention_gain import AttentionGain
 from benchmarl_gaingain.output_files import (
-    atomic_path, claim_output_dir, int_at_least, OutputExistsError, refuse_unread_options, write_json
+    atomic_path, claim_output_dir, int_at_least, OutputExistsError, positive_float, refuse_unread_options, write_json
 )
 from benchmarl_gaingain.tasks.lqr_game import GameModel
 from benchmarl_gaingain.tasks.registry import GainGainClass, GainGainTask, STATE
@@ -161,6 +163,7 @@ MODEL_BASED_METHODS = ("backprop", "reinforce")
 METHODS_READING = {
     "--lr-final-fraction": MAPPO_METHODS,
     "--lr-decay-from-episode": MAPPO_METHODS,
+    "--reward-scale": MAPPO_METHODS,
     "--gain-layer-width": MAPPO_METHODS + MODEL_BASED_METHODS,
     "--model-based-lr": MODEL_BASED_METHODS,
 }
@@ -649,9 +652,11 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--lr-final-fraction", type=float, help="ours: MAPPO's last learning rate over its first (linear decay; default 1, constant)")
     parser.add_argument("--lr-decay-from-episode", type=int_at_least(0),
                         help="ours: training episodes at the constant rate before that decay begins (default 0)")
+    parser.add_argument("--reward-scale", type=positive_float,
+                        help=f"ours: the known game's reward per unit of stage cost; default {SETTINGS['full'].reward_scale:g}")
     parser.add_argument("--gain-layer-width", type=gain_layer_width, default=argparse.SUPPRESS,
                         help="ours: features of the last attention layer, or none (U X = 1, the default)")
-    parser.add_argument("--model-based-lr", type=float, help=f"backprop and reinforce: Adam's learning rate; default {SETTINGS['full'].model_based_lr}")
+    parser.add_argument("--model-based-lr", type=positive_float, help=f"backprop and reinforce: Adam's learning rate; default {SETTINGS['full'].model_based_lr}")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     settings = SETTINGS["quick" if args.quick else "full"]
@@ -659,11 +664,10 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         settings = dataclasses.replace(settings, episode_budget=args.episode_budget)
     check_decay_arguments(parser, args.lr_final_fraction, "--lr-decay-from-episode", args.lr_decay_from_episode,
                           settings.episode_budget, "the episode budget")
-    if args.model_based_lr is not None and not args.model_based_lr > 0:
-        parser.error(f"--model-based-lr {args.model_based_lr}: expected a learning rate > 0")
     # An option that none of the chosen methods reads is refused rather than ignored.
     given = {"--lr-final-fraction": args.lr_final_fraction is not None,
              "--lr-decay-from-episode": args.lr_decay_from_episode is not None,
+             "--reward-scale": args.reward_scale is not None,
              "--gain-layer-width": "gain_layer_width" in vars(args),
              "--model-based-lr": args.model_based_lr is not None}
     refuse_unread_options(parser, given, METHODS_READING, args.methods, "methods")
@@ -671,6 +675,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
     if args.lr_decay_from_episode is not None:
         settings = dataclasses.replace(settings, lr_decay_start_episode=args.lr_decay_from_episode)
+    if args.reward_scale is not None:
+        settings = dataclasses.replace(settings, reward_scale=args.reward_scale)
     if "gain_layer_width" in vars(args):
         settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)
     if args.model_based_lr is not None:
