@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out DIR]
         [--methods ...] [--proximity-game proximity|proximity_paper] [--episode-budget E]
         [--lr-final-fraction F] [--lr-decay-from-episode E] [--reward-scale R]
-        [--gain-layer-width W|none] [--model-based-lr LR] [--overwrite]
+        [--hold-exploration-scale S] [--gain-layer-width W|none] [--model-based-lr LR] [--overwrite]
 
 One game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0), played
 as two games (``GAMES``) that differ in the communication graph W(k), which both masks the cost
@@ -53,6 +53,9 @@ games with many agents; here one iteration collects one 30-step episode in each 
   well below the actions (|u| is about 0.04 here: a scale of 0.05 alone costs more than zero
   control in expectation);
 - the critic is BenchMARL's MLP on the task's global state (all states and k / K);
+- ``--hold-exploration-scale s`` holds ours' exploration scale at s instead of learning it
+  from 0.005 (``Settings.learn_scale``; held at 0.01 it gave the lowest mean gap of the
+  4000-episode sweeps: ``results/lqr/README.md``);
 - ``--lr-final-fraction f`` decays MAPPO's learning rate linearly to f x lr at the last
   iteration (``lr_schedule.LinearLrDecay``; BenchMARL has no schedule); the default keeps it
   constant.
@@ -164,10 +167,21 @@ METHODS_READING = {
     "--lr-final-fraction": MAPPO_METHODS,
     "--lr-decay-from-episode": MAPPO_METHODS,
     "--reward-scale": MAPPO_METHODS,
+    "--hold-exploration-scale": MAPPO_METHODS,
     "--gain-layer-width": MAPPO_METHODS + MODEL_BASED_METHODS,
     "--model-based-lr": MODEL_BASED_METHODS,
 }
 MAIN_METHODS = ("centralized_lqr", "zeroth_order", "ours_known", "ours_known_time", "ours_proximity", "backprop", "reinforce")
+
+
+# The lowest exploration scale BenchMARL's biased softplus maps any scale output to.
+EXPLORATION_SCALE_FLOOR = 1e-5
+
+
+def held_scale_mapping(scale: float) -> str:
+    """The scale mapping whose value at a scale output of 0 is ``scale``: what ours keeps
+    throughout with ``learn_scale=False``."""
+    return f"biased_softplus_{scale:g}_{EXPLORATION_SCALE_FLOOR:.5f}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -639,6 +653,14 @@ def gain_layer_width(text: str) -> Optional[int]:
         raise argparse.ArgumentTypeError(f"{text!r}: expected a positive int or none") from None
 
 
+def exploration_scale(text: str) -> float:
+    """``--hold-exploration-scale``: a finite number above the scale mapping's floor."""
+    value = positive_float(text)
+    if value <= EXPLORATION_SCALE_FLOOR:
+        raise argparse.ArgumentTypeError(f"{value:g}: expected a scale above the floor {EXPLORATION_SCALE_FLOOR:g}")
+    return value
+
+
 def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run), into results/lqr/quick")
@@ -654,6 +676,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                         help="ours: training episodes at the constant rate before that decay begins (default 0)")
     parser.add_argument("--reward-scale", type=positive_float,
                         help=f"ours: the known game's reward per unit of stage cost; default {SETTINGS['full'].reward_scale:g}")
+    parser.add_argument("--hold-exploration-scale", type=exploration_scale,
+                        help="ours: keep the exploration scale at this value instead of learning it from 0.005")
     parser.add_argument("--gain-layer-width", type=gain_layer_width, default=argparse.SUPPRESS,
                         help="ours: features of the last attention layer, or none (U X = 1, the default)")
     parser.add_argument("--model-based-lr", type=positive_float, help=f"backprop and reinforce: Adam's learning rate; default {SETTINGS['full'].model_based_lr}")
@@ -668,6 +692,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     given = {"--lr-final-fraction": args.lr_final_fraction is not None,
              "--lr-decay-from-episode": args.lr_decay_from_episode is not None,
              "--reward-scale": args.reward_scale is not None,
+             "--hold-exploration-scale": args.hold_exploration_scale is not None,
              "--gain-layer-width": "gain_layer_width" in vars(args),
              "--model-based-lr": args.model_based_lr is not None}
     refuse_unread_options(parser, given, METHODS_READING, args.methods, "methods")
@@ -677,6 +702,10 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         settings = dataclasses.replace(settings, lr_decay_start_episode=args.lr_decay_from_episode)
     if args.reward_scale is not None:
         settings = dataclasses.replace(settings, reward_scale=args.reward_scale)
+    if args.hold_exploration_scale is not None:
+        settings = dataclasses.replace(
+            settings, scale_mapping=held_scale_mapping(args.hold_exploration_scale), learn_scale=False
+        )
     if "gain_layer_width" in vars(args):
         settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)
     if args.model_based_lr is not None:

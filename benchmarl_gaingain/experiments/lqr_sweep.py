@@ -48,8 +48,8 @@ VARIANTS: Dict[str, dict] = {
     "scale_0.01": dict(scale_mapping="biased_softplus_0.01_0.00001"),
     "scale_0.02": dict(scale_mapping="biased_softplus_0.02_0.00001"),
     # ... learned, both shrink back to about 0.006 within 2000 episodes: held there instead
-    "fixed_scale_0.01": dict(scale_mapping="biased_softplus_0.01_0.00001", learn_scale=False),
-    "fixed_scale_0.02": dict(scale_mapping="biased_softplus_0.02_0.00001", learn_scale=False),
+    "fixed_scale_0.01": dict(scale_mapping=lqr.held_scale_mapping(0.01), learn_scale=False),
+    "fixed_scale_0.02": dict(scale_mapping=lqr.held_scale_mapping(0.02), learn_scale=False),
     # returns of order 1 instead of -40: on training seed 1 the critic (BenchMARL's tanh MLP, from
     # outputs near 0) explains none of the value targets for its first 8000 episodes, and the
     # policy stalls with it; a target of -40 may saturate its hidden units before it fits anything
