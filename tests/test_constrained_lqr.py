@@ -59,6 +59,73 @@ def test_class_optima_respect_their_structure_and_order(instance):
         assert riccati - 1e-12 <= optimum.expected_cost < zero
 
 
+def test_the_cost_with_action_noise_matches_a_monte_carlo_estimate(instance):
+    """u = -K x + e, e ~ N(0, s^2 I): simulated step by step against the exact expectation."""
+    rng = np.random.default_rng(1)
+    gains = 0.3 * rng.standard_normal(instance.gain_shape)
+    noise_std = 0.2
+    states, disturbances = instance.sample_episode_randomness((40_000,), rng)
+    costs = np.zeros(len(states))
+    for k in range(instance.horizon):
+        actions = -states @ gains[k].T + noise_std * rng.standard_normal((len(states), instance.action_dim))
+        costs += np.einsum("ni,ij,nj->n", states, instance.state_cost[k], states)
+        costs += np.einsum("ni,ij,nj->n", actions, instance.input_cost[k], actions)
+        states = states @ instance.state_matrix.T + actions @ instance.input_matrix.T + disturbances[k]
+    costs += np.einsum("ni,ij,nj->n", states, instance.state_cost[instance.horizon], states)
+    exact, _ = expected_cost_and_gradient(instance, gains, action_noise_std=noise_std)
+    assert exact > instance.expected_cost(gains)
+    assert abs(costs.mean() - exact) < 4 * costs.std() / len(costs) ** 0.5
+
+
+def test_the_gradient_with_action_noise_matches_central_differences(instance):
+    rng = np.random.default_rng(2)
+    gains = 0.3 * rng.standard_normal(instance.gain_shape)
+    _, gradient = expected_cost_and_gradient(instance, gains, action_noise_std=0.1)
+    for _ in range(3):
+        direction = rng.standard_normal(instance.gain_shape)
+        step = 1e-6
+        plus, _ = expected_cost_and_gradient(instance, gains + step * direction, action_noise_std=0.1)
+        minus, _ = expected_cost_and_gradient(instance, gains - step * direction, action_noise_std=0.1)
+        assert np.sum(gradient * direction) == pytest.approx((plus - minus) / (2 * step), rel=1e-6, abs=1e-10)
+
+
+def test_unconstrained_the_optimum_under_action_noise_is_still_the_riccati_gain():
+    """Certainty equivalence: additive noise does not change the optimal LQR gains, only the cost."""
+    complete = LqrInstance.random(n_agents=3, horizon=8, seed=5, graph="complete")
+    riccati = solve_finite_horizon_lqr(complete)
+    optimum = class_optimum(complete, "time_varying_masked", action_noise_std=0.3)
+    assert optimum.expected_cost == pytest.approx(
+        expected_cost_and_gradient(complete, riccati.gains, action_noise_std=0.3)[0], rel=1e-9
+    )
+    np.testing.assert_allclose(optimum.gains, riccati.gains, atol=1e-3)
+
+
+def test_a_negative_action_noise_is_refused_by_name(instance):
+    with pytest.raises(ValueError, match="action_noise_std must be finite and non-negative, got -0.1"):
+        expected_cost_and_gradient(instance, np.zeros(instance.gain_shape), action_noise_std=-0.1)
+
+
+def test_the_exploration_bias_experiment_writes_its_table_figure_and_command(tmp_path, capsys):
+    import json
+
+    from benchmarl_gaingain.experiments import lqr_exploration_bias
+
+    out = tmp_path / "bias"
+    lqr_exploration_bias.main(["--scales", "0.02", "0.01", "--out", str(out)])
+    summary = json.loads((out / "exploration_bias.json").read_text())
+    assert summary["command"].endswith("--scales 0.02 0.01 --out " + str(out))
+    rows = summary["rows"]
+    assert [row["exploration_scale"] for row in rows] == [0.01, 0.02]
+    for row in rows:
+        # the same gain costs more with the noise than without, and the noise can only raise the optimum
+        assert row["its_cost_without_noise"] < row["optimum_with_noise"]
+        assert row["deterministic_optimum"] < row["optimum_with_noise"]
+    assert (out / "exploration_bias.png").stat().st_size > 0 and (out / "exploration_bias.csv").exists()
+    with pytest.raises(SystemExit):
+        lqr_exploration_bias.main(["--scales", "0.01", "--out", str(out)])
+    assert "--overwrite" in capsys.readouterr().err
+
+
 def test_unknown_class_is_refused_by_name(instance):
     with pytest.raises(ValueError, match="policy_class must be one of .*'time_varying'"):
         class_optimum(instance, "time_varying")

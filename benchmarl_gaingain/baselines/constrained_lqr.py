@@ -23,6 +23,11 @@ its gradient: with the closed loop ``A_k = A - B K(k)``, the second moments
 
     dJ / dK(k) = 2 (R(k) K(k) - B^T P(k+1) A_k) Sigma(k).
 
+A stochastic linear policy ``u = -K(k) x + e``, ``e ~ N(0, s^2 I)`` (a policy-gradient learner's
+exploration, ``action_noise_std=s``), is exact the same way: the noise enters the state through
+B, adding ``s^2 B B^T`` to ``Sigma_w``, and costs ``s^2 tr R(k)`` per step whatever the gains.
+Its class optimum is what a learner that explores at s converges to, scored with the noise.
+
 The class optimum is found by L-BFGS on the class's free parameters from the zero gain; with
 the mask all ones and time-varying gains it is the Riccati solution, which the tests check. The
 masked classes are not convex in general, so the result is a local optimum: a reference that a
@@ -48,20 +53,27 @@ POLICY_CLASSES: Tuple[str, ...] = (
 )
 
 
-def expected_cost_and_gradient(instance: LqrInstance, gains: np.ndarray) -> Tuple[float, np.ndarray]:
-    """Exact expected cost of ``gains`` ``[K, N n_u, N n_x]`` and its gradient, same shape."""
+def expected_cost_and_gradient(
+    instance: LqrInstance, gains: np.ndarray, action_noise_std: float = 0.0
+) -> Tuple[float, np.ndarray]:
+    """Exact expected cost of ``gains`` ``[K, N n_u, N n_x]`` and its gradient, same shape, with
+    N(0, action_noise_std^2) noise added to every action (see the module docstring)."""
     gains = np.asarray(gains, dtype=float)
     if gains.shape != instance.gain_shape:
         raise ValueError(f"gains must have shape {instance.gain_shape}, got {gains.shape}")
+    if not (np.isfinite(action_noise_std) and action_noise_std >= 0):
+        raise ValueError(f"action_noise_std must be finite and non-negative, got {action_noise_std!r}")
     a, b = instance.state_matrix, instance.input_matrix
+    noise_covariance = instance.noise_covariance + action_noise_std**2 * b @ b.T
     horizon = instance.horizon
     closed_loops = a - b @ gains  # [K, n_x, n_x]
     second_moments = np.empty((horizon + 1, instance.state_dim, instance.state_dim))
     second_moments[0] = instance.initial_state_covariance
     for k in range(horizon):
-        second_moments[k + 1] = closed_loops[k] @ second_moments[k] @ closed_loops[k].T + instance.noise_covariance
+        second_moments[k + 1] = closed_loops[k] @ second_moments[k] @ closed_loops[k].T + noise_covariance
     cost_to_go = instance.state_cost[horizon]
     cost = float(np.sum(cost_to_go * second_moments[horizon]))
+    cost += action_noise_std**2 * float(np.trace(instance.input_cost, axis1=1, axis2=2).sum())
     gradient = np.empty_like(gains)
     for k in range(horizon - 1, -1, -1):
         input_weighted = instance.input_cost[k] @ gains[k]
@@ -93,7 +105,7 @@ def is_time_invariant(policy_class: PolicyClass) -> bool:
 class ClassOptimum:
     """Attributes:
     gains: the optimal gain sequence, ``instance.gain_shape`` (masked, repeated if time-invariant).
-    expected_cost: its exact expected cost.
+    expected_cost: its exact expected cost, with the action noise it was optimised under.
     iterations: L-BFGS iterations used.
     gradient_norm: the largest entry of the projected gradient at the optimum.
     converged, message: what L-BFGS said; a line search that met a destabilising trial (an
@@ -110,9 +122,12 @@ class ClassOptimum:
 
 
 def class_optimum(
-    instance: LqrInstance, policy_class: PolicyClass, tolerance: float = 1e-15, max_iterations: int = 20_000
+    instance: LqrInstance, policy_class: PolicyClass, tolerance: float = 1e-15, max_iterations: int = 20_000,
+    action_noise_std: float = 0.0,
 ) -> ClassOptimum:
-    """The lowest expected cost of ``policy_class`` on ``instance`` (a local optimum, see above)."""
+    """The lowest expected cost of ``policy_class`` on ``instance`` (a local optimum, see above),
+    with ``action_noise_std`` exploration noise on the actions; ``expected_cost`` is then the
+    cost with that noise."""
     masks = class_masks(instance, policy_class)
     invariant = is_time_invariant(policy_class)
     shared_shape = instance.gain_shape[1:]
@@ -123,7 +138,7 @@ def class_optimum(
         return masks * parameters.reshape(instance.gain_shape)
 
     def objective(parameters: np.ndarray) -> Tuple[float, np.ndarray]:
-        cost, gradient = expected_cost_and_gradient(instance, gains_of(parameters))
+        cost, gradient = expected_cost_and_gradient(instance, gains_of(parameters), action_noise_std)
         gradient = gradient * masks
         return cost, (gradient.sum(0) if invariant else gradient).ravel()
 
@@ -138,7 +153,7 @@ def class_optimum(
     return ClassOptimum(
         policy_class=policy_class,
         gains=gains,
-        expected_cost=instance.expected_cost(gains),
+        expected_cost=expected_cost_and_gradient(instance, gains, action_noise_std)[0],
         iterations=int(result.nit),
         gradient_norm=float(np.abs(result.jac).max()),
         converged=bool(result.success),
