@@ -126,6 +126,25 @@ def test_the_exploration_bias_experiment_writes_its_table_figure_and_command(tmp
     assert "--overwrite" in capsys.readouterr().err
 
 
+def test_tied_gains_apply_one_block_to_own_and_neighbour_states(instance):
+    tied = class_optimum(instance, "time_invariant_tied")
+    n_u, n_x = instance.agent_action_dim, instance.agent_state_dim
+    blocks = tied.gains.reshape(instance.horizon, instance.n_agents, n_u, instance.n_agents, n_x)
+    for k in range(instance.horizon):
+        for i in range(instance.n_agents):
+            for j in np.flatnonzero(instance.adjacency[k][i]):
+                np.testing.assert_array_equal(blocks[k, i, :, j], blocks[0, i, :, i])
+    assert np.any(blocks[0, 0, :, 0])
+    # a subset of the time-invariant masked class, so it cannot do better
+    assert class_optimum(instance, "time_invariant_masked").expected_cost <= tied.expected_cost + 1e-12
+
+
+def test_with_one_agent_the_tied_gain_is_the_best_time_invariant_gain():
+    single = LqrInstance.random(n_agents=1, horizon=8, seed=4, agent_state_dim=2)
+    tied = class_optimum(single, "time_invariant_tied")
+    assert tied.expected_cost == pytest.approx(class_optimum(single, "time_invariant_full").expected_cost, rel=1e-9)
+
+
 def test_unknown_class_is_refused_by_name(instance):
     with pytest.raises(ValueError, match="policy_class must be one of .*'time_varying'"):
         class_optimum(instance, "time_varying")

@@ -14,7 +14,11 @@ A *policy class* is a set of gain sequences ``K(0..K-1)`` with ``u(k) = -K(k) x(
 - ``time_invariant_masked``: one matrix ``G`` used as ``K(k) = G (.) mask(W(k))`` at every step,
   the linear part of a time-invariant policy that sees its graph neighbours (ours without the
   time step);
-- ``time_invariant_full``: one matrix ``G`` at every step, no graph constraint.
+- ``time_invariant_full``: one matrix ``G`` at every step, no graph constraint;
+- ``time_invariant_tied``: agent i applies one gain block ``g_i`` to its own state and to every
+  neighbour's, ``K(k)[i, j] = g_i`` where W(k) links i and j. Not a design anyone would choose:
+  it is where ours with a last attention layer one feature wide is held (its tanh-bounded scalar
+  logits cannot keep the own token's gain apart from its neighbours'; ``results/lqr/README.md``).
 
 The expected cost of a linear gain sequence is exact (``LqrInstance.expected_cost``), and so is
 its gradient: with the closed loop ``A_k = A - B K(k)``, the second moments
@@ -44,12 +48,15 @@ import scipy.optimize
 
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
 
-PolicyClass = Literal["time_varying_masked", "time_varying_diagonal", "time_invariant_masked", "time_invariant_full"]
+PolicyClass = Literal[
+    "time_varying_masked", "time_varying_diagonal", "time_invariant_masked", "time_invariant_full", "time_invariant_tied"
+]
 POLICY_CLASSES: Tuple[str, ...] = (
     "time_varying_masked",
     "time_varying_diagonal",
     "time_invariant_masked",
     "time_invariant_full",
+    "time_invariant_tied",
 )
 
 
@@ -86,7 +93,7 @@ def expected_cost_and_gradient(
 
 def class_masks(instance: LqrInstance, policy_class: PolicyClass) -> np.ndarray:
     """Which entries of each ``K(k)`` the class may use, ``[K, N n_u, N n_x]`` bool."""
-    if policy_class in ("time_varying_masked", "time_invariant_masked"):
+    if policy_class in ("time_varying_masked", "time_invariant_masked", "time_invariant_tied"):
         return instance.gain_sparsity_masks()
     if policy_class == "time_varying_diagonal":
         block = np.ones((instance.agent_action_dim, instance.agent_state_dim), dtype=bool)
@@ -129,20 +136,27 @@ def class_optimum(
     with ``action_noise_std`` exploration noise on the actions; ``expected_cost`` is then the
     cost with that noise."""
     masks = class_masks(instance, policy_class)
-    invariant = is_time_invariant(policy_class)
-    shared_shape = instance.gain_shape[1:]
+    # The free parameters and how they make the gain sequence: ``reduce`` maps a gradient with
+    # respect to the gains back onto the parameters (the adjoint of ``expand``).
+    if policy_class == "time_invariant_tied":
+        block_shape = (instance.action_dim, instance.agent_state_dim)  # g_i stacked over i
+        expand = lambda p: np.tile(p, (1, instance.n_agents))  # noqa: E731
+        reduce = lambda g: g.sum(0).reshape(instance.action_dim, instance.n_agents, -1).sum(1)  # noqa: E731
+    elif is_time_invariant(policy_class):
+        block_shape = instance.gain_shape[1:]
+        expand, reduce = (lambda p: p), (lambda g: g.sum(0))
+    else:
+        block_shape = instance.gain_shape
+        expand, reduce = (lambda p: p), (lambda g: g)
 
     def gains_of(parameters: np.ndarray) -> np.ndarray:
-        if invariant:
-            return masks * parameters.reshape(shared_shape)
-        return masks * parameters.reshape(instance.gain_shape)
+        return masks * expand(parameters.reshape(block_shape))
 
     def objective(parameters: np.ndarray) -> Tuple[float, np.ndarray]:
         cost, gradient = expected_cost_and_gradient(instance, gains_of(parameters), action_noise_std)
-        gradient = gradient * masks
-        return cost, (gradient.sum(0) if invariant else gradient).ravel()
+        return cost, reduce(gradient * masks).ravel()
 
-    start = np.zeros(int(np.prod(shared_shape if invariant else instance.gain_shape)))
+    start = np.zeros(int(np.prod(block_shape)))
     with np.errstate(over="ignore", invalid="ignore"):
         result = scipy.optimize.minimize(
             objective, start, jac=True, method="L-BFGS-B",
