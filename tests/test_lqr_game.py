@@ -384,6 +384,7 @@ def test_ours_records_its_exploration_scale_and_can_hold_it_fixed(learn_scale):
         ("--reward-scale", "0", "--reward-scale: 0.0: expected a finite number above 0"),
         ("--reward-scale", "inf", "--reward-scale: inf: expected a finite number above 0"),
         ("--reward-scale", "x100", "--reward-scale: 'x100' is not a number"),
+        ("--lr", "0", "--lr: 0.0: expected a finite number above 0"),
         ("--hold-exploration-scale", "0", "--hold-exploration-scale: 0.0: expected a finite number above 0"),
         ("--hold-exploration-scale", "1e-6", "--hold-exploration-scale: 1e-06: expected a scale above the floor 1e-05"),
         ("--lr-final-fraction", "0", "--lr-final-fraction 0.0: expected a fraction in (0, 1]"),
@@ -415,6 +416,8 @@ def test_the_experiment_refuses_a_bad_value_by_name_before_claiming_its_folder(f
         (["--methods", "centralized_lqr", "zeroth_order", "--reward-scale", "100"],
          "--reward-scale is read by the methods ours_known, ours_known_time, ours_proximity only; "
          "not by centralized_lqr zeroth_order"),
+        (["--methods", "backprop", "--lr", "1e-3"],
+         "--lr is read by the methods ours_known, ours_known_time, ours_proximity only; not by backprop"),
         (["--methods", "backprop", "--hold-exploration-scale", "0.01"],
          "--hold-exploration-scale is read by the methods ours_known, ours_known_time, ours_proximity only; "
          "not by backprop"),
@@ -466,8 +469,8 @@ def test_a_held_exploration_scale_stays_at_its_value_in_every_batch(tmp_path):
 
     out = tmp_path / "lqr"
     lqr.main(["--quick", "--methods", "ours_known", "--episode-budget", "75", "--hold-exploration-scale", "0.02",
-              "--out", str(out)])
+              "--lr", "2e-3", "--out", str(out)])
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["settings"]["learn_scale"] is False
+    assert summary["settings"]["learn_scale"] is False and summary["settings"]["lr"] == 2e-3
     assert summary["settings"]["scale_mapping"] == "biased_softplus_0.02_0.00001"
     assert summary["methods"]["ours_known"]["mean_exploration_scale"] == pytest.approx([0.02] * 3, rel=1e-6)

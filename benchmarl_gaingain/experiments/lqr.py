@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out DIR]
         [--methods ...] [--proximity-game proximity|proximity_paper] [--episode-budget E]
-        [--lr-final-fraction F] [--lr-decay-from-episode E] [--reward-scale R]
+        [--lr LR] [--lr-final-fraction F] [--lr-decay-from-episode E] [--reward-scale R]
         [--hold-exploration-scale S] [--gain-layer-width W|none] [--model-based-lr LR] [--overwrite]
 
 One game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0), played
@@ -165,6 +165,7 @@ METHODS = {
 MAPPO_METHODS = ("ours_known", "ours_known_time", "ours_proximity")
 MODEL_BASED_METHODS = ("backprop", "reinforce")
 METHODS_READING = {
+    "--lr": MAPPO_METHODS,
     "--lr-final-fraction": MAPPO_METHODS,
     "--lr-decay-from-episode": MAPPO_METHODS,
     "--reward-scale": MAPPO_METHODS,
@@ -672,6 +673,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                         help="default: all but zeroth_order_authors")
     parser.add_argument("--proximity-game", choices=[g for g in GAMES if g != "known"], default="proximity")
     parser.add_argument("--episode-budget", type=int_at_least(1), help="training episodes per method, instead of the scale's")
+    parser.add_argument("--lr", type=positive_float, help=f"ours: MAPPO's learning rate; default {SETTINGS['full'].lr:g}")
     parser.add_argument("--lr-final-fraction", type=float, help="ours: MAPPO's last learning rate over its first (linear decay; default 1, constant)")
     parser.add_argument("--lr-decay-from-episode", type=int_at_least(0),
                         help="ours: training episodes at the constant rate before that decay begins (default 0)")
@@ -690,13 +692,16 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     check_decay_arguments(parser, args.lr_final_fraction, "--lr-decay-from-episode", args.lr_decay_from_episode,
                           settings.episode_budget, "the episode budget")
     # An option that none of the chosen methods reads is refused rather than ignored.
-    given = {"--lr-final-fraction": args.lr_final_fraction is not None,
+    given = {"--lr": args.lr is not None,
+             "--lr-final-fraction": args.lr_final_fraction is not None,
              "--lr-decay-from-episode": args.lr_decay_from_episode is not None,
              "--reward-scale": args.reward_scale is not None,
              "--hold-exploration-scale": args.hold_exploration_scale is not None,
              "--gain-layer-width": "gain_layer_width" in vars(args),
              "--model-based-lr": args.model_based_lr is not None}
     refuse_unread_options(parser, given, METHODS_READING, args.methods, "methods")
+    if args.lr is not None:
+        settings = dataclasses.replace(settings, lr=args.lr)
     if args.lr_final_fraction is not None:
         settings = dataclasses.replace(settings, lr_final_fraction=args.lr_final_fraction)
     if args.lr_decay_from_episode is not None:
