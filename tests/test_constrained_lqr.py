@@ -55,6 +55,7 @@ def test_class_optima_respect_their_structure_and_order(instance):
     zero = instance.expected_cost(np.zeros(instance.gain_shape))
     # diagonal gains are a subset of the masked ones; no class beats the unconstrained optimum
     assert optima["time_varying_masked"].expected_cost <= optima["time_varying_diagonal"].expected_cost + 1e-12
+    assert optima["time_invariant_masked"].expected_cost <= optima["time_invariant_diagonal"].expected_cost + 1e-12
     for optimum in optima.values():
         assert riccati - 1e-12 <= optimum.expected_cost < zero
 

@@ -15,6 +15,7 @@ A *policy class* is a set of gain sequences ``K(0..K-1)`` with ``u(k) = -K(k) x(
   the linear part of a time-invariant policy that sees its graph neighbours (ours without the
   time step);
 - ``time_invariant_full``: one matrix ``G`` at every step, no graph constraint;
+- ``time_invariant_diagonal``: one block-diagonal ``G``, each agent uses only its own state;
 - ``time_invariant_tied``: agent i applies one gain block ``g_i`` to its own state and to every
   neighbour's, ``K(k)[i, j] = g_i`` where W(k) links i and j. Not a design anyone would choose:
   it is where ours with a last attention layer one feature wide is held (its tanh-bounded scalar
@@ -49,13 +50,15 @@ import scipy.optimize
 from benchmarl_gaingain.baselines.lqr_instance import LqrInstance
 
 PolicyClass = Literal[
-    "time_varying_masked", "time_varying_diagonal", "time_invariant_masked", "time_invariant_full", "time_invariant_tied"
+    "time_varying_masked", "time_varying_diagonal", "time_invariant_masked", "time_invariant_full",
+    "time_invariant_diagonal", "time_invariant_tied",
 ]
 POLICY_CLASSES: Tuple[str, ...] = (
     "time_varying_masked",
     "time_varying_diagonal",
     "time_invariant_masked",
     "time_invariant_full",
+    "time_invariant_diagonal",
     "time_invariant_tied",
 )
 
@@ -95,7 +98,7 @@ def class_masks(instance: LqrInstance, policy_class: PolicyClass) -> np.ndarray:
     """Which entries of each ``K(k)`` the class may use, ``[K, N n_u, N n_x]`` bool."""
     if policy_class in ("time_varying_masked", "time_invariant_masked", "time_invariant_tied"):
         return instance.gain_sparsity_masks()
-    if policy_class == "time_varying_diagonal":
+    if policy_class in ("time_varying_diagonal", "time_invariant_diagonal"):
         block = np.ones((instance.agent_action_dim, instance.agent_state_dim), dtype=bool)
         own = np.kron(np.eye(instance.n_agents, dtype=bool), block)
         return np.broadcast_to(own, instance.gain_shape).copy()

@@ -133,6 +133,7 @@ CLASS_LABELS = {
     "time_varying_diagonal": "time-varying diagonal gain",
     "time_invariant_masked": "time-invariant gain masked by W(k)",
     "time_invariant_full": "time-invariant full gain",
+    "time_invariant_diagonal": "time-invariant diagonal gain",
     "time_invariant_tied": "time-invariant, one gain for own and neighbours' states",
     "proximity_oracle": "best time-invariant gain masked by the proximity graph",
     "zero_control": "zero control",
@@ -594,7 +595,7 @@ def plot(runs: Dict[str, MethodRun], references: Dict[str, dict], path: Path, se
     games = [game for game in ("known", "proximity") if any(METHODS[name].game == game for name in runs)]
     figure = Figure(figsize=(6 * len(games), 4.8))
     axes = dict(zip(games, figure.subplots(1, len(games), squeeze=False)[0]))
-    styles = dict(zip([*POLICY_CLASSES, "proximity_oracle"], [":", "-.", "--", (0, (1, 3)), (0, (5, 1, 1, 1)), "--"]))
+    styles = dict(zip([*POLICY_CLASSES, "proximity_oracle"], [":", "-.", "--", (0, (1, 3)), (0, (3, 1, 1, 1, 1, 1)), (0, (5, 1, 1, 1)), "--"]))
     for name, reference in references.items():
         if name.endswith("zero_control") or reference["game"] not in axes:
             continue
