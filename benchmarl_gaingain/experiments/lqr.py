@@ -134,7 +134,7 @@ CLASS_LABELS = {
     "time_invariant_masked": "time-invariant gain masked by W(k)",
     "time_invariant_full": "time-invariant full gain",
     "time_invariant_diagonal": "time-invariant diagonal gain",
-    "time_invariant_tied": "time-invariant, one gain for own and neighbours' states",
+    "time_invariant_tied": "time-invariant gain shared by own and neighbours' states",
     "proximity_oracle": "best time-invariant gain masked by the proximity graph",
     "zero_control": "zero control",
 }
