@@ -19,7 +19,7 @@ A *policy class* is a set of gain sequences ``K(0..K-1)`` with ``u(k) = -K(k) x(
 - ``time_invariant_tied``: agent i applies one gain block ``g_i`` to its own state and to every
   neighbour's, ``K(k)[i, j] = g_i`` where W(k) links i and j. Not a design anyone would choose:
   it is where ours with a last attention layer one feature wide is held (its tanh-bounded scalar
-  logits cannot keep the own token's gain apart from its neighbours'; ``results/lqr/README.md``).
+  logits keep the own token's gain apart from its neighbours' only partly; ``results/lqr/README.md``).
 
 The expected cost of a linear gain sequence is exact (``LqrInstance.expected_cost``), and so is
 its gradient: with the closed loop ``A_k = A - B K(k)``, the second moments
