@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import importlib.resources
+import math
 from typing import Callable, Optional
 
 import torch
@@ -34,16 +35,21 @@ STATE, STEP_COUNT = "state", "step_count"
 
 
 class TeamState(Transform):
-    """Writes ``state`` = [every agent's own_state, step_count / horizon] (after a StepCounter)."""
+    """Writes ``state`` = [every agent's own_state / state_scale, step_count / horizon] (after a
+    StepCounter). ``state_scale`` sizes the critic's input: a tanh MLP fed states far below 1 is
+    nearly linear in them, and cannot fit a value that is quadratic in them."""
 
-    def __init__(self, own_state_key, horizon: int):
+    def __init__(self, own_state_key, horizon: int, state_scale: float = 1.0):
+        if not (isinstance(state_scale, (int, float)) and math.isfinite(state_scale) and state_scale > 0):
+            raise ValueError(f"critic_state_scale={state_scale!r}: expected a positive finite number")
         super().__init__(in_keys=[own_state_key, STEP_COUNT], out_keys=[STATE])
         self.horizon = horizon
+        self.state_scale = state_scale
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         own_state = next_tensordict.get(self.in_keys[0])  # [*batch, n_agents, X]
         elapsed = next_tensordict.get(STEP_COUNT).to(own_state.dtype) / self.horizon  # [*batch, 1]
-        return next_tensordict.set(STATE, torch.cat([own_state.flatten(-2), elapsed], dim=-1))
+        return next_tensordict.set(STATE, torch.cat([own_state.flatten(-2) / self.state_scale, elapsed], dim=-1))
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         return self._call(tensordict_reset)
@@ -102,15 +108,23 @@ class GainGainClass(ScenarioObjectClass):
     """Tasks whose scenario ends the game at its own horizon (a true termination, not a
     time-out, so VMAS gets no max_steps) and that give critics a global ``state``."""
 
+    # Config keys that the transforms read and the VMAS scenario does not.
+    TRANSFORM_KEYS = ("critic_state_scale",)
+
     def vmas_kwargs(self) -> dict:
         kwargs = super().vmas_kwargs()
         kwargs["horizon"] = kwargs.pop("max_steps")
+        for key in self.TRANSFORM_KEYS:
+            del kwargs[key]
         return kwargs
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
         (group,) = self.group_map(env)
         own_state = (group, "observation", "own_state")
-        return [StepCounter(step_count_key=STEP_COUNT), TeamState(own_state, self.config["max_steps"])]
+        return [
+            StepCounter(step_count_key=STEP_COUNT),
+            TeamState(own_state, self.config["max_steps"], self.config["critic_state_scale"]),
+        ]
 
     def observation_spec(self, env: EnvBase) -> Composite:
         observation_spec = super().observation_spec(env)

@@ -390,6 +390,8 @@ class UnicycleNavigationClass(GainGainClass):
     """The package's task class (specs with a global ``state``) for our scenario object, with every
     robot in the group ``robots``."""
 
+    TRANSFORM_KEYS = ()  # its TeamState reads the game states as they are
+
     def make_scenario(self) -> "UnicycleNavigationScenario":
         return UnicycleNavigationScenario()
 

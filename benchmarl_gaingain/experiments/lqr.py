@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr [--quick] [--seed S] [--out DIR]
         [--methods ...] [--proximity-game proximity|proximity_paper] [--episode-budget E]
         [--lr LR] [--lr-final-fraction F] [--lr-decay-from-episode E] [--reward-scale R]
-        [--hold-exploration-scale S] [--gain-layer-width W|none] [--model-based-lr LR] [--overwrite]
+        [--hold-exploration-scale S] [--normalise-critic-state] [--gain-layer-width W|none] [--model-based-lr LR] [--overwrite]
 
 One game instance (``conf/task/gaingain/lqr_game.yaml``: N = 5, K = 30, instance_seed 0), played
 as two games (``GAMES``) that differ in the communication graph W(k), which both masks the cost
@@ -53,6 +53,8 @@ games with many agents; here one iteration collects one 30-step episode in each 
   well below the actions (|u| is about 0.04 here: a scale of 0.05 alone costs more than zero
   control in expectation);
 - the critic is BenchMARL's MLP on the task's global state (all states and k / K);
+  ``--normalise-critic-state`` divides its states by the initial state bound
+  (``Settings.normalise_critic_state``);
 - ``--hold-exploration-scale s`` holds ours' exploration scale at s instead of learning it
   from 0.005 (``Settings.learn_scale``; held at 0.01 it gave the lowest mean gap of the
   4000-episode sweeps: ``results/lqr/README.md``);
@@ -171,6 +173,7 @@ METHODS_READING = {
     "--lr-decay-from-episode": MAPPO_METHODS,
     "--reward-scale": MAPPO_METHODS,
     "--hold-exploration-scale": MAPPO_METHODS,
+    "--normalise-critic-state": MAPPO_METHODS,
     "--gain-layer-width": MAPPO_METHODS + MODEL_BASED_METHODS,
     "--model-based-lr": MODEL_BASED_METHODS,
 }
@@ -238,6 +241,11 @@ class Settings:
     # agent i the terms of c(k) with x_i or u_i, which leave the other agents' exploration noise
     # out of its return. Either way the evaluation is on the team cost.
     reward_split: str = "team"
+    # The critic reads x / initial_state_bound instead of x (the task's critic_state_scale). On
+    # the known game x is about 0.05, where BenchMARL's tanh MLP critic is nearly linear in x: fitted
+    # to returns of the initial policy it explains their trend in k but none of their spread
+    # between states at the same k (results/lqr/README.md). Off: the setting of the results before it.
+    normalise_critic_state: bool = False
 
     @property
     def rl_iterations(self) -> int:
@@ -307,14 +315,20 @@ class ModelPolicy:
         return tensordict.set((GROUP, "action"), action.unflatten(-1, (self.n_agents, -1)).float())
 
 
-def lqr_task(game: str, observe_time: bool = False, reward_scale: float = 1.0, reward_split: str = "team") -> GainGainClass:
+def lqr_task(
+    game: str, observe_time: bool = False, reward_scale: float = 1.0, reward_split: str = "team",
+    normalise_critic_state: bool = False,
+) -> GainGainClass:
     """The task of ``game``. ``reward_scale`` is meant for x(0) in [-0.1, 0.1]; costs grow with
     the square of the initial spread, so a wider game divides it by the square of the ratio and
-    its rewards keep the same size."""
+    its rewards keep the same size. ``normalise_critic_state`` gives the critic x / the initial
+    state bound in place of x."""
     task = GainGainTask.LQR_GAME.get_from_yaml()
     options = dict(GAMES[game], observe_time=observe_time, reward_split=reward_split)
-    spread = options.get("initial_state_bound", task.config["initial_state_bound"]) / 0.1
-    task.config.update(options, reward_scale=reward_scale / spread**2)
+    bound = options.get("initial_state_bound", task.config["initial_state_bound"])
+    task.config.update(options, reward_scale=reward_scale / (bound / 0.1) ** 2)
+    if normalise_critic_state:
+        task.config["critic_state_scale"] = bound
     return task
 
 
@@ -682,6 +696,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                         help=f"ours: the known game's reward per unit of stage cost; default {SETTINGS['full'].reward_scale:g}")
     parser.add_argument("--hold-exploration-scale", type=exploration_scale,
                         help="ours: keep the exploration scale at this value instead of learning it from 0.005")
+    parser.add_argument("--normalise-critic-state", action="store_true",
+                        help="ours: the critic reads the states over the game's initial state bound")
     parser.add_argument("--gain-layer-width", type=gain_layer_width, default=argparse.SUPPRESS,
                         help="ours: features of the last attention layer, or none (U X = 1, the default)")
     parser.add_argument("--model-based-lr", type=positive_float, help=f"backprop and reinforce: Adam's learning rate; default {SETTINGS['full'].model_based_lr}")
@@ -698,6 +714,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
              "--lr-decay-from-episode": args.lr_decay_from_episode is not None,
              "--reward-scale": args.reward_scale is not None,
              "--hold-exploration-scale": args.hold_exploration_scale is not None,
+             "--normalise-critic-state": args.normalise_critic_state,
              "--gain-layer-width": "gain_layer_width" in vars(args),
              "--model-based-lr": args.model_based_lr is not None}
     refuse_unread_options(parser, given, METHODS_READING, args.methods, "methods")
@@ -713,6 +730,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         settings = dataclasses.replace(
             settings, scale_mapping=held_scale_mapping(args.hold_exploration_scale), learn_scale=False
         )
+    if args.normalise_critic_state:
+        settings = dataclasses.replace(settings, normalise_critic_state=True)
     if "gain_layer_width" in vars(args):
         settings = dataclasses.replace(settings, gain_layer_width=args.gain_layer_width)
     if args.model_based_lr is not None:
@@ -746,7 +765,10 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
             task = lqr_task(games[method.game], method.observe_time, settings.reward_scale)
             runs[name] = run_model_based(task, settings, args.seed, name)
         else:
-            task = lqr_task(games[method.game], method.observe_time, settings.reward_scale, settings.reward_split)
+            task = lqr_task(
+                games[method.game], method.observe_time, settings.reward_scale, settings.reward_split,
+                settings.normalise_critic_state,
+            )
             runs[name] = run_attention_gain(task, settings, args.seed)
         runs[name].details["wall_time_s"] = time.perf_counter() - method_started
 
