@@ -40,7 +40,9 @@ class TeamState(Transform):
     nearly linear in them, and cannot fit a value that is quadratic in them."""
 
     def __init__(self, own_state_key, horizon: int, state_scale: float = 1.0):
-        if not (isinstance(state_scale, (int, float)) and math.isfinite(state_scale) and state_scale > 0):
+        if isinstance(state_scale, bool) or not (
+            isinstance(state_scale, (int, float)) and math.isfinite(state_scale) and state_scale > 0
+        ):
             raise ValueError(f"critic_state_scale={state_scale!r}: expected a positive finite number")
         super().__init__(in_keys=[own_state_key, STEP_COUNT], out_keys=[STATE])
         self.horizon = horizon

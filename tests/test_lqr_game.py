@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -79,6 +80,25 @@ def test_observations_are_the_game_state():
         state = next_td[STATE]
         np.testing.assert_allclose(state[:, :-1].numpy(), scenario.state.float().numpy())
         np.testing.assert_allclose(state[:, -1].numpy(), scenario.time.numpy() / HORIZON)
+
+
+def test_the_critic_state_holds_the_states_over_critic_state_scale():
+    """The global state (the critics' input) is [x / critic_state_scale, k / K]; the agents'
+    observations are the states as they are."""
+    env = make_env(critic_state_scale=0.1)
+    for _, _, next_td, scenario in play(env):
+        np.testing.assert_array_equal(
+            next_td["agents", "observation", "own_state"][..., 0].numpy(), scenario.state.float().numpy()
+        )
+        state = next_td[STATE]
+        np.testing.assert_allclose(state[:, :-1].numpy(), scenario.state.float().numpy() / 0.1, rtol=1e-6)
+        np.testing.assert_allclose(state[:, -1].numpy(), scenario.time.numpy() / HORIZON)
+
+
+@pytest.mark.parametrize("scale", [0, -0.1, float("nan"), float("inf"), "0.1", True])
+def test_a_bad_critic_state_scale_is_refused_by_name(scale):
+    with pytest.raises(ValueError, match=re.escape(f"critic_state_scale={scale!r}: expected a positive finite number")):
+        make_env(critic_state_scale=scale)
 
 
 def test_rewards_sum_to_minus_the_stage_cost_of_the_instance_matrices():
@@ -421,6 +441,9 @@ def test_the_experiment_refuses_a_bad_value_by_name_before_claiming_its_folder(f
         (["--methods", "backprop", "--hold-exploration-scale", "0.01"],
          "--hold-exploration-scale is read by the methods ours_known, ours_known_time, ours_proximity only; "
          "not by backprop"),
+        (["--methods", "zeroth_order", "reinforce", "--normalise-critic-state"],
+         "--normalise-critic-state is read by the methods ours_known, ours_known_time, ours_proximity only; "
+         "not by zeroth_order reinforce"),
     ],
 )
 def test_an_option_that_no_chosen_method_reads_is_refused(arguments, message, tmp_path, capsys):
@@ -460,6 +483,28 @@ def test_reward_scale_sets_the_rewards_that_ours_trains_on(tmp_path, monkeypatch
     lqr.main(["--quick", "--methods", "ours_known", "ours_proximity", "--reward-scale", "100", "--out", str(out)])
     assert trained_on == {"known": pytest.approx(100.0), "proximity": pytest.approx(1.0)}
     assert json.loads((out / "summary.json").read_text())["settings"]["reward_scale"] == 100.0
+
+
+def test_normalise_critic_state_divides_the_critic_states_by_each_game_s_initial_bound(tmp_path, monkeypatch):
+    """``--normalise-critic-state``: ours trains with critic_state_scale = 0.1 on the known game
+    and 1 on the proximity game (their initial state bounds), 1 without the option; the summary
+    records it."""
+    from benchmarl_gaingain.experiments import lqr
+
+    trained_with = []
+    real_run = lqr.run_attention_gain
+
+    def recording_run(task, settings, seed):
+        trained_with.append((task.config["graph"], task.config["critic_state_scale"]))
+        return real_run(task, settings, seed)
+
+    monkeypatch.setattr(lqr, "run_attention_gain", recording_run)
+    for name, options in (("normalised", ["--normalise-critic-state"]), ("raw", [])):
+        lqr.main(["--quick", "--methods", "ours_known", "ours_proximity", "--episode-budget", "25", *options,
+                  "--out", str(tmp_path / name)])
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["settings"]["normalise_critic_state"] is bool(options)
+    assert trained_with == [("known", 0.1), ("proximity", 1.0), ("known", 1.0), ("proximity", 1.0)]
 
 
 def test_a_held_exploration_scale_stays_at_its_value_in_every_batch(tmp_path):
