@@ -59,6 +59,19 @@ def test_the_first_return_is_minus_the_scaled_team_cost_of_the_episode():
     np.testing.assert_array_equal(states[0].numpy(), episodes.initial_states.numpy())
 
 
+def test_saturated_fractions_count_the_pre_activations_beyond_the_threshold_per_hidden_layer():
+    critic = lqr_critic_fit.MLP(in_features=2, out_features=1, num_cells=[4, 3], activation_class=torch.nn.Tanh)
+    first, second, last = [m for m in critic.modules() if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for layer in (first, second, last):
+            layer.weight.zero_()
+        first.bias.copy_(torch.tensor([0.0, 3.5, -4.0, 2.9]))  # two of four beyond 3
+        second.bias.fill_(10.0)  # all saturated: the output is a constant
+    values, fractions = lqr_critic_fit.saturated_fractions(critic, torch.randn(8, 2))
+    assert fractions == {"saturated_layer_1": 0.5, "saturated_layer_2": 1.0}
+    assert values.shape == (8, 1) and not any(module._forward_hooks for module in critic.modules())
+
+
 def test_the_quick_run_writes_its_table_figure_and_command_and_keeps_them(tmp_path, capsys):
     out = tmp_path / "critic_fit"
     lqr_critic_fit.main(["--quick", "--iterations", "5", "--out", str(out)])
@@ -70,6 +83,8 @@ def test_the_quick_run_writes_its_table_figure_and_command_and_keeps_them(tmp_pa
     scales = {(r["game"], r["critic_state"]): r["critic_state_scale"] for r in summary["rows"]}
     assert scales[("known", "normalised")] == 0.1 and scales[("known", "raw")] == 1.0
     assert {(r["game"], r["policy"]) for r in summary["references"]} == {case[:2] for case in lqr_critic_fit.CASES}
+    assert summary["reward_scale"] == lqr.SETTINGS["full"].reward_scale
+    assert all(0.0 <= r[f"saturated_layer_{i}"] <= 1.0 for r in summary["rows"] for i in (1, 2))
     assert (out / "critic_fit.png").stat().st_size > 0 and (out / "critic_fit.csv").exists()
     with pytest.raises(SystemExit):
         lqr_critic_fit.main(["--quick", "--iterations", "5", "--out", str(out)])

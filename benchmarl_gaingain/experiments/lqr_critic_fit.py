@@ -1,7 +1,7 @@
 """Can MAPPO's critic fit the LQR game's values? BenchMARL's MLP critic, fitted to returns alone.
 
     OMP_NUM_THREADS=1 python -m benchmarl_gaingain.experiments.lqr_critic_fit [--quick]
-        [--iterations I] [--seeds S ...] [--out DIR] [--overwrite]
+        [--iterations I] [--seeds S ...] [--reward-scale R] [--out DIR] [--overwrite]
 
 MAPPO's advantages are returns minus the critic's values. What makes them informative is the
 part of the return that differs between states at the same step k: a critic that only learns
@@ -31,6 +31,7 @@ with ``--quick``). About a minute; no environment, the game's model (``GameModel
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
@@ -48,7 +49,7 @@ from benchmarl_gaingain.baselines.constrained_lqr import class_optimum
 from benchmarl_gaingain.experiments import lqr
 from benchmarl_gaingain.experiments.lqr_model_based import sample_episodes, time_varying_linear_policy
 from benchmarl_gaingain.output_files import (
-    atomic_path, claim_output_dir, int_at_least, OutputExistsError, write_json
+    atomic_path, claim_output_dir, int_at_least, OutputExistsError, positive_float, write_json
 )
 from benchmarl_gaingain.tasks.lqr_game import GameModel
 from benchmarl_gaingain.versions import package_versions
@@ -65,7 +66,8 @@ CASES = [
     ("known", "optimum", "raw"), ("known", "optimum", "normalised"),
     ("proximity", "initial", "raw"),
 ]
-SCORED_AT = (5, 10, 20, 50, 100, 200, 400)
+SCORED_AT = (1, 3, 5, 10, 20, 50, 100, 200, 400)
+SATURATION = 3.0  # |z| beyond which tanh'(z) < 0.01
 
 
 def returns_of(
@@ -106,6 +108,28 @@ def explained_variances(returns: Tensor, values: Tensor) -> Dict[str, float]:
         "explained_variance": float(1 - errors.var() / returns.var()),
         "explained_within_step": float(1 - centred(errors).var() / centred(returns).var()),
     }
+
+
+def saturated_fractions(critic: MLP, inputs: Tensor) -> Tuple[Tensor, Dict[str, float]]:
+    """The critic's values on ``inputs`` and, per hidden layer, the fraction of its pre-activations
+    beyond +-SATURATION (where tanh's slope is below 1%: a unit there passes almost no gradient,
+    and a layer of them outputs a constant)."""
+    linears = [module for module in critic.modules() if isinstance(module, torch.nn.Linear)][:-1]
+    fractions: Dict[str, float] = {}
+    hooks = [
+        linear.register_forward_hook(
+            lambda module, args, output, name=f"saturated_layer_{i}": fractions.__setitem__(
+                name, float((output.abs() > SATURATION).float().mean())
+            )
+        )
+        for i, linear in enumerate(linears, start=1)
+    ]
+    try:
+        values = critic(inputs)
+    finally:
+        for hook in hooks:
+            hook.remove()
+    return values, fractions
 
 
 def quadratic_fit_reference(train_states: Tensor, train_returns: Tensor, states: Tensor, returns: Tensor) -> Dict[str, float]:
@@ -152,34 +176,42 @@ def fit_critic(
                 optimizer.step()
         if iteration in SCORED_AT or iteration == iterations:
             with torch.no_grad():
-                values = critic(held_out_inputs).squeeze(-1).double()
+                values, saturated = saturated_fractions(critic, held_out_inputs)
             scores.append(dict(iteration=iteration, episodes=iteration * settings.episodes_per_batch,
-                               **explained_variances(held_out[1], values)))
+                               **explained_variances(held_out[1], values.squeeze(-1).double()), **saturated))
     states, returns = zip(*batches)
     return scores, (torch.cat(states, dim=1), torch.cat(returns, dim=1))
 
 
-def plot(rows: List[dict], references: List[dict], path: Path, iterations: int, seeds: Sequence[int]) -> None:
-    figure = Figure(figsize=(7, 4.6))
-    ax = figure.subplots()
+def plot(rows: List[dict], references: List[dict], path: Path, iterations: int, seeds: Sequence[int], reward_scale: float) -> None:
+    figure = Figure(figsize=(12, 4.8))
+    fit_axes, saturation_axes = figure.subplots(1, 2)
     colours = {case: f"C{i}" for i, case in enumerate(CASES)}
+    last_layer = max(int(key.rsplit("_", 1)[1]) for key in rows[0] if key.startswith("saturated_layer_"))
     for case in CASES:
         game, policy, scale = case
         for seed in seeds:
             points = [r for r in rows if (r["game"], r["policy"], r["critic_state"], r["seed"]) == (*case, seed)]
-            ax.plot([r["episodes"] for r in points], [r["explained_within_step"] for r in points], marker=".",
-                    color=colours[case], label=f"{game}, {policy} policy, {scale} state" if seed == seeds[0] else None)
+            label = f"{game}, {policy} policy, {scale} state" if seed == seeds[0] else None
+            episodes = [r["episodes"] for r in points]
+            fit_axes.plot(episodes, [r["explained_within_step"] for r in points], marker=".", color=colours[case], label=label)
+            saturation_axes.plot(episodes, [r[f"saturated_layer_{last_layer}"] for r in points], marker=".",
+                                 color=colours[case], label=label)
         reference = next(r for r in references if (r["game"], r["policy"]) == case[:2] and r["seed"] == seeds[0])
-        ax.axhline(reference["explained_within_step"], color=colours[case], linestyle=":", linewidth=1)
-    ax.set_xscale("log")
-    ax.set_ylim(-0.3, 1.0)
-    ax.set_xlabel("training episodes of the critic (25 per iteration)")
-    ax.set_ylabel("explained variance within step (held-out returns)")
-    ax.set_title(
-        f"BenchMARL's MLP critic on the LQR game's returns, seeds {list(seeds)}, {iterations} iterations;\n"
-        "dotted: least-squares quadratic value per step (the reference)", fontsize=9,
+        fit_axes.axhline(reference["explained_within_step"], color=colours[case], linestyle=":", linewidth=1)
+    for ax in (fit_axes, saturation_axes):
+        ax.set_xscale("log")
+        ax.set_xlabel("training episodes of the critic (25 per iteration)")
+        ax.legend(fontsize=7)
+    fit_axes.set_ylim(-0.3, 1.0)
+    fit_axes.set_ylabel("explained variance within step (held-out returns)")
+    fit_axes.set_title("dotted: least-squares quadratic value per step (the reference)", fontsize=9)
+    saturation_axes.set_ylim(0.0, 1.0)
+    saturation_axes.set_ylabel(f"fraction of hidden layer {last_layer}'s pre-activations beyond +-{SATURATION:g}")
+    figure.suptitle(
+        f"BenchMARL's MLP critic fitted to the LQR game's returns (reward {reward_scale:g} per unit of cost), "
+        f"seeds {list(seeds)}, {iterations} iterations", fontsize=9,
     )
-    ax.legend(fontsize=7)
     figure.tight_layout()
     with atomic_path(path) as partial:
         figure.savefig(partial, dpi=150, format="png")
@@ -190,6 +222,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--quick", action="store_true", help="20 iterations, one seed, into results/lqr/critic_fit/quick")
     parser.add_argument("--iterations", type=int_at_least(1), help="MAPPO updates of each critic; default 400")
     parser.add_argument("--seeds", type=int, nargs="+", help="critic seeds (initialisation and batches); default 0 1 2")
+    parser.add_argument("--reward-scale", type=positive_float,
+                        help=f"the known game's reward per unit of stage cost (lqr.py's); default {lqr.SETTINGS['full'].reward_scale:g}")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier run in --out")
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -203,6 +237,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         parser.error(str(error))
     torch.set_num_threads(1)
     settings = lqr.SETTINGS["full"]
+    if args.reward_scale is not None:
+        settings = dataclasses.replace(settings, reward_scale=args.reward_scale)
     tasks = {game: lqr.lqr_task(game, reward_scale=settings.reward_scale) for game in ("known", "proximity")}
     games = {game: lqr.game_model(task) for game, task in tasks.items()}
     optimum = class_optimum(games["known"].instance, "time_invariant_masked")
@@ -231,13 +267,13 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         command=" ".join(["python -m benchmarl_gaingain.experiments.lqr_critic_fit", *argv]),
         scale="quick" if args.quick else "full", seeds=seeds, iterations=iterations,
         episodes_per_iteration=settings.episodes_per_batch, held_out_episodes=HELD_OUT_EPISODES,
-        exploration_scale=INITIAL_EXPLORATION_SCALE, lr=settings.lr, epochs=settings.epochs,
+        exploration_scale=INITIAL_EXPLORATION_SCALE, reward_scale=settings.reward_scale, lr=settings.lr, epochs=settings.epochs,
         minibatches=settings.minibatches, critic=dict(num_cells=list(MlpConfig.get_from_yaml().num_cells),
                                                       activation=MlpConfig.get_from_yaml().activation_class.__name__),
         games={game: task.config for game, task in tasks.items()},
         rows=rows, references=references, versions=package_versions(),
     ))
-    plot(rows, references, out / "critic_fit.png", iterations, seeds)
+    plot(rows, references, out / "critic_fit.png", iterations, seeds, settings.reward_scale)
     for row in rows:
         if row["iteration"] == iterations:
             print(f"{row['game']}, {row['policy']}, {row['critic_state']} state, seed {row['seed']}: "
