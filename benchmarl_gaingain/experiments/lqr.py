@@ -242,9 +242,11 @@ class Settings:
     # out of its return. Either way the evaluation is on the team cost.
     reward_split: str = "team"
     # The critic reads x / initial_state_bound instead of x (the task's critic_state_scale). On
-    # the known game x is about 0.05, where BenchMARL's tanh MLP critic is nearly linear in x: fitted
-    # to returns of the initial policy it explains their trend in k but none of their spread
-    # between states at the same k (results/lqr/README.md). Off: the setting of the results before it.
+    # the known game x is about 0.05, where BenchMARL's tanh MLP critic is nearly linear in x:
+    # fitted to the initial policy's returns for 400 iterations it explains -0.06 to 0.49 of their
+    # spread between states at the same k, against 0.58-0.84 on x / 0.1 (lqr_critic_fit.py).
+    # It made the policy no lower in cost (results/lqr/README.md), so it stays off, the setting
+    # of every result before it.
     normalise_critic_state: bool = False
 
     @property

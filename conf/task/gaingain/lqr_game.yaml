@@ -23,9 +23,9 @@ reward_scale: 1.0
 # team: every agent gets c(k) / N; own_terms: agent i gets the terms of c(k) with its state or
 # action (tasks/lqr_game.py explains the trade).
 reward_split: team
-# The global state that critics read holds every x_i / critic_state_scale (and k / K). Near
-# x = 0.05 a tanh MLP critic is almost linear in x and fits none of the value's dependence on
-# the state (results/lqr/README.md); the initial state bound makes it of order 1.
+# The global state that critics read holds every x_i / critic_state_scale (and k / K). Fed x of
+# about 0.05, BenchMARL's tanh MLP critic is nearly linear in x and fits the value's dependence
+# on the state slowly; the initial state bound (0.1) makes x of order 1 (results/lqr/critic_fit).
 critic_state_scale: 1.0
 # VMAS clamps actions to [-u_range, u_range]; far above what the game needs.
 u_range: 10.0
