@@ -37,7 +37,7 @@ STATE, STEP_COUNT = "state", "step_count"
 class TeamState(Transform):
     """Writes ``state`` = [every agent's own_state / state_scale, step_count / horizon] (after a
     StepCounter). ``state_scale`` sizes the critic's input: a tanh MLP fed states far below 1 is
-    nearly linear in them, and cannot fit a value that is quadratic in them."""
+    nearly linear in them, and fits a value quadratic in them slowly."""
 
     def __init__(self, own_state_key, horizon: int, state_scale: float = 1.0):
         if isinstance(state_scale, bool) or not (

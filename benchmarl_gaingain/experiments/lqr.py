@@ -47,9 +47,10 @@ games with many agents; here one iteration collects one 30-step episode in each 
 - gamma = 1: the cost is an undiscounted sum over a horizon that ends in a true termination;
 - rewards scaled by ``reward_scale`` (stage costs are of order 1e-3, and Adam's epsilon of 1e-6
   would otherwise swamp the gradients), divided by 100 in the proximity game, whose x(0) is 10x
-  wider; ``--reward-scale`` changes it. At x1000 returns of about -33 saturate BenchMARL's
-  tanh critic within three iterations, and it outputs a constant for 20 to over 400 of them,
-  depending on its seed (``lqr_critic_fit.py``); x100 avoids that. On the proximity game x100
+  wider; ``--reward-scale`` changes it. At x1000 the initial policy's returns-to-go (down to
+  about -60) saturate BenchMARL's tanh critic within three iterations, and it outputs a
+  constant for 20 to over 400 of them, depending on its seed (``lqr_critic_fit.py``); x100
+  avoids that. On the proximity game x100
   took the two seeds of four whose critic never fitted from +207% and +639% to +6.5% and +11.5%
   and left the other two within a point; on the known game it did worse on four seeds of four
   (``results/lqr/README.md``). The default stays x1000, the setting of every committed result;
