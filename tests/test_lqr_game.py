@@ -465,6 +465,21 @@ def test_the_decay_must_begin_inside_the_episode_budget(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_an_evaluation_leaves_the_global_random_stream_where_training_left_it():
+    """GameCostCurve evaluates on a seeded env in the middle of training; the exploration noise and
+    minibatches that training draws next come from torch's global stream, which must not rewind."""
+    from benchmarl_gaingain.experiments import lqr
+
+    task = lqr.lqr_task("known")
+    env = lqr.evaluation_env(task, 4)
+    zero = lqr.ModelPolicy(lambda states, step: torch.zeros_like(states), task.config["max_steps"], task.config["n_agents"])
+    torch.manual_seed(123)
+    expected = torch.rand(5)
+    torch.manual_seed(123)
+    lqr.evaluate(env, zero, task.config["max_steps"])
+    assert torch.equal(torch.rand(5), expected)
+
+
 def test_reward_scale_sets_the_rewards_that_ours_trains_on(tmp_path, monkeypatch):
     """``--reward-scale R``: the task ours trains on pays R per unit of stage cost in the known
     game and R / 100 in the proximity game (x(0) 10x wider), the default 1000 otherwise; the
