@@ -41,6 +41,7 @@ import torch
 from benchmarl.experiment import ExperimentConfig
 from benchmarl.models import MlpConfig
 from matplotlib.figure import Figure
+from tensordict import TensorDict
 from torch import Tensor
 from torchrl.modules import MLP
 from tqdm import tqdm
@@ -52,6 +53,7 @@ from benchmarl_gaingain.output_files import (
     atomic_path, claim_output_dir, int_at_least, OutputExistsError, positive_float, write_json
 )
 from benchmarl_gaingain.tasks.lqr_game import GameModel
+from benchmarl_gaingain.tasks.registry import STATE, STEP_COUNT, TeamState
 from benchmarl_gaingain.versions import package_versions
 
 OUTPUT_FILES = ["critic_fit.csv", "critic_fit.json", "critic_fit.png"]
@@ -68,6 +70,7 @@ CASES = [
 ]
 SCORED_AT = (1, 3, 5, 10, 20, 50, 100, 200, 400)
 SATURATION = 3.0  # |z| beyond which tanh'(z) < 0.01
+OWN_STATE = "own_state"
 
 
 def returns_of(
@@ -94,10 +97,16 @@ def returns_of(
 
 
 def critic_inputs(states: Tensor, state_scale: float) -> Tensor:
-    """The task's global state: [x / state_scale, k / K] (tasks/registry.TeamState), float32."""
+    """The task's global state [x / state_scale, k / K] of ``states`` [K, n, N X], written by the
+    task's own transform (tasks/registry.TeamState), float32."""
     horizon, n_episodes = states.shape[:2]
-    elapsed = (torch.arange(horizon, dtype=torch.float64) / horizon)[:, None, None].expand(-1, n_episodes, 1)
-    return torch.cat([states / state_scale, elapsed], dim=-1).float()
+    steps = torch.arange(horizon)[:, None, None].expand(-1, n_episodes, 1)
+    # TeamState flattens each agent's own_state [N, X]; [N X, 1] flattens to the same order.
+    # torchrl transforms compute in _call (forward is for replay buffers and modules).
+    written = TeamState(OWN_STATE, horizon, state_scale)._call(TensorDict(
+        {OWN_STATE: states.unsqueeze(-1), STEP_COUNT: steps}, batch_size=[horizon, n_episodes]
+    ))
+    return written[STATE].float()
 
 
 def explained_variances(returns: Tensor, values: Tensor) -> Dict[str, float]:
@@ -246,12 +255,18 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         "initial": lambda states, step: torch.zeros_like(states),
         "optimum": time_varying_linear_policy(optimum.gains),
     }
+    # The held-out returns depend on the game and the policy only, not on the critic's state.
+    held_outs = {
+        (game, policy): returns_of(games[game], policies[policy], tasks[game].config["reward_scale"],
+                                   HELD_OUT_EPISODES, HELD_OUT_SEED)
+        for game, policy, _ in CASES
+    }
     rows, references = [], []
     progress = tqdm(total=len(CASES) * len(seeds), desc="critics")
     for game_name, policy_name, state in CASES:
         game, config = games[game_name], tasks[game_name].config
         state_scale = config["initial_state_bound"] if state == "normalised" else 1.0
-        held_out = returns_of(game, policies[policy_name], config["reward_scale"], HELD_OUT_EPISODES, HELD_OUT_SEED)
+        held_out = held_outs[game_name, policy_name]
         for seed in seeds:
             scores, training = fit_critic(game, policies[policy_name], config["reward_scale"], state_scale, settings,
                                           iterations, seed, held_out)
@@ -262,14 +277,15 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                                        **quadratic_fit_reference(*training, *held_out)))
             progress.update()
     progress.close()
+    critic_config = MlpConfig.get_from_yaml()
     lqr.write_csv(out / "critic_fit.csv", rows + [dict(r, critic_state="quadratic least squares (reference)") for r in references])
     write_json(out / "critic_fit.json", dict(
         command=" ".join(["python -m benchmarl_gaingain.experiments.lqr_critic_fit", *argv]),
         scale="quick" if args.quick else "full", seeds=seeds, iterations=iterations,
         episodes_per_iteration=settings.episodes_per_batch, held_out_episodes=HELD_OUT_EPISODES,
         exploration_scale=INITIAL_EXPLORATION_SCALE, reward_scale=settings.reward_scale, lr=settings.lr, epochs=settings.epochs,
-        minibatches=settings.minibatches, critic=dict(num_cells=list(MlpConfig.get_from_yaml().num_cells),
-                                                      activation=MlpConfig.get_from_yaml().activation_class.__name__),
+        minibatches=settings.minibatches, critic=dict(num_cells=list(critic_config.num_cells),
+                                                      activation=critic_config.activation_class.__name__),
         games={game: task.config for game, task in tasks.items()},
         rows=rows, references=references, versions=package_versions(),
     ))
